@@ -51,6 +51,8 @@ class Embodiment:
 
     name: str
     fields: tuple[NativeField, ...]
+    views: tuple[str, ...]
+    """Camera views this embodiment provides (a subset of `shared.views.VIEW_ORDER`); others are zero images."""
     description: str
 
     @cached_property
@@ -142,17 +144,20 @@ EMBODIMENTS: Mapping[str, Embodiment] = MappingProxyType(
             Embodiment(
                 "arm7",
                 _arm("right"),
+                ("head", "right"),
                 "One 7-DoF arm with a parallel gripper; native [joints 7, ee_pose 6, gripper 1] "
                 "written to the right block.",
             ),
             Embodiment(
                 "biarm",
                 _arm("left") + _arm("right"),
+                ("head", "left", "right"),
                 "Two 7-DoF arms with grippers; native [left joints 7, ee 6, gripper 1, right ... ].",
             ),
             Embodiment(
                 "human",
                 _hand("left") + _hand("right"),
+                ("head",),
                 "Human hands from pose estimates: per hand the wrist pose (6) and five fingertips "
                 "(15, wrist frame); native [left wrist, left tips, right wrist, right tips].",
             ),

@@ -1,0 +1,23 @@
+"""The private redis-server fixture: real server, killed and restarted with AOF on."""
+
+import redis
+
+from shared.redis_client import connect
+from shared.settings import RedisSettings
+from shared.testing.redis_server import RedisServer
+
+
+def test_acknowledged_writes_survive_sigkill(redis_server: RedisServer, redis_settings: RedisSettings) -> None:
+    client = connect(redis_settings)
+    entry_id = client.xadd("tandem:test", {"payload": b"\x00\x01"})
+    client.set("manifest:1", b"{}")
+    redis_server.kill()
+    try:
+        client.ping()
+    except redis.exceptions.ConnectionError:
+        pass  # down, as expected (or the retry already failed over to the restart)
+    redis_server.start()
+    # The same client reconnects by itself after the restart.
+    assert client.get("manifest:1") == b"{}"
+    assert [eid for eid, _ in client.xrange("tandem:test")] == [entry_id]
+    assert redis_server.url.startswith("redis://127.0.0.1:")
