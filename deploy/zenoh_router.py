@@ -1,6 +1,6 @@
 """An in-process Zenoh router (the embedded default of `make up`; compose uses the eclipse/zenoh image).
 
-    python -m deploy.zenoh_router --listen tcp/127.0.0.1:7447
+python -m deploy.zenoh_router --listen tcp/127.0.0.1:7447
 """
 
 from __future__ import annotations

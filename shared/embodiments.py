@@ -89,9 +89,7 @@ class Embodiment:
     def _check_native(self, native: ArrayLike) -> NDArray[np.float64]:
         x = np.asarray(native, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.native_dim:
-            raise ValueError(
-                f"{self.name}: native sequence must be (H, {self.native_dim}), got {tuple(x.shape)}"
-            )
+            raise ValueError(f"{self.name}: native sequence must be (H, {self.native_dim}), got {tuple(x.shape)}")
         return x
 
     def to_canonical(self, native: ArrayLike) -> tuple[NDArray[np.float32], NDArray[np.float32]]:

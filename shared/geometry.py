@@ -29,9 +29,7 @@ def skew(v: ArrayLike) -> F64:
     v = _as_f64(v)
     z = np.zeros(v.shape[:-1])
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack(
-        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], axis=-2
-    )
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], axis=-2)
 
 
 def axis_angle_to_matrix(rotvec: ArrayLike) -> F64:
@@ -56,23 +54,43 @@ def matrix_to_quat(R: ArrayLike) -> F64:
     # Four candidate formulas; each is well conditioned when its pivot is the largest.
     pivots = np.stack([trace, m00, m11, m22], axis=-1)
     choice = np.argmax(pivots, axis=-1)
-    q = np.empty(R.shape[:-2] + (4,))
+    q = np.empty((*R.shape[:-2], 4))
     r = R
     cands = [
         np.stack(
-            [1 + trace, r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
+            [
+                1 + trace,
+                r[..., 2, 1] - r[..., 1, 2],
+                r[..., 0, 2] - r[..., 2, 0],
+                r[..., 1, 0] - r[..., 0, 1],
+            ],
             -1,
         ),
         np.stack(
-            [r[..., 2, 1] - r[..., 1, 2], 1 + m00 - m11 - m22, r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0]],
+            [
+                r[..., 2, 1] - r[..., 1, 2],
+                1 + m00 - m11 - m22,
+                r[..., 0, 1] + r[..., 1, 0],
+                r[..., 0, 2] + r[..., 2, 0],
+            ],
             -1,
         ),
         np.stack(
-            [r[..., 0, 2] - r[..., 2, 0], r[..., 0, 1] + r[..., 1, 0], 1 - m00 + m11 - m22, r[..., 1, 2] + r[..., 2, 1]],
+            [
+                r[..., 0, 2] - r[..., 2, 0],
+                r[..., 0, 1] + r[..., 1, 0],
+                1 - m00 + m11 - m22,
+                r[..., 1, 2] + r[..., 2, 1],
+            ],
             -1,
         ),
         np.stack(
-            [r[..., 1, 0] - r[..., 0, 1], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1], 1 - m00 - m11 + m22],
+            [
+                r[..., 1, 0] - r[..., 0, 1],
+                r[..., 0, 2] + r[..., 2, 0],
+                r[..., 1, 2] + r[..., 2, 1],
+                1 - m00 - m11 + m22,
+            ],
             -1,
         ),
     ]
@@ -131,7 +149,7 @@ def make_pose(R: ArrayLike, p: ArrayLike) -> F64:
     """Rotation (..., 3, 3) and translation (..., 3) -> (..., 4, 4)."""
     R, p = _as_f64(R), _as_f64(p)
     batch = np.broadcast_shapes(R.shape[:-2], p.shape[:-1])
-    T = np.zeros(batch + (4, 4))
+    T = np.zeros((*batch, 4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = p
     T[..., 3, 3] = 1.0

@@ -7,6 +7,7 @@ dropped. Handlers run on Zenoh's callback thread: keep them short or hand off to
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import threading
@@ -29,7 +30,7 @@ MESSAGES = PromCounter(
     "tandem_messages", "Zenoh messages received, by subscription and outcome", ["subscription", "outcome"]
 )
 
-_zenoh_log_initialised = False
+_init_zenoh_log = functools.cache(lambda: zenoh.init_log_from_env_or("error"))
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
@@ -49,16 +50,12 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a Zenoh session; fails with a clear message when no router can be reached in time."""
-    global _zenoh_log_initialised
-    if not _zenoh_log_initialised:
-        zenoh.init_log_from_env_or("error")
-        _zenoh_log_initialised = True
+    _init_zenoh_log()
     try:
         return zenoh.open(zenoh_config(settings))
     except zenoh.ZError as exc:
         raise ConnectionError(
-            f"cannot open a Zenoh {settings.mode} session (connect={settings.connect}, "
-            f"listen={settings.listen}): {exc}"
+            f"cannot open a Zenoh {settings.mode} session (connect={settings.connect}, listen={settings.listen}): {exc}"
         ) from exc
 
 
@@ -142,9 +139,7 @@ class Presence:
         self._token.undeclare()
 
 
-def watch_presence(
-    session: zenoh.Session, on_change: Callable[[str, str, bool], None]
-) -> zenoh.Subscriber:
+def watch_presence(session: zenoh.Session, on_change: Callable[[str, str, bool], None]) -> zenoh.Subscriber:
     """Call `on_change(role, node_id, alive)` for every node that appears or disappears (and those alive now)."""
 
     def _on_sample(sample: zenoh.Sample) -> None:

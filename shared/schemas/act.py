@@ -20,6 +20,7 @@ Matrix4 = Annotated[
     Field(min_length=4, max_length=4, description="4x4 homogeneous pose, row-major"),
 ]
 
+
 class ImageData(BaseModel):
     """One camera view: PNG or JPEG bytes, or raw uint8 pixels with their shape (H, W, 3)."""
 
@@ -61,8 +62,9 @@ class ActRequest(BaseModel):
     state: list[float] = Field(description="native proprio state (d_e values, see shared.embodiments)")
     images: dict[str, ImageData] = Field(description=f"views by name, from {list(VIEW_ORDER)}")
     camera_world: Matrix4 | None = Field(
-        None, description="pose of the conditioning (head) camera in the world; if given, ee targets "
-        "are also returned in the world frame"
+        None,
+        description="pose of the conditioning (head) camera in the world; if given, ee targets "
+        "are also returned in the world frame",
     )
     mode: Literal["eval", "explore"] = "eval"
     client_id: Id = "anonymous"

@@ -66,7 +66,11 @@ def _validate(value: Any) -> np.ndarray:
 def _serialize(value: np.ndarray, info: SerializationInfo) -> Any:
     if info.mode_is_json():
         arr = np.ascontiguousarray(value)
-        return {"dtype": arr.dtype.name, "shape": list(arr.shape), "data": base64.b64encode(arr.tobytes()).decode()}
+        return {
+            "dtype": arr.dtype.name,
+            "shape": list(arr.shape),
+            "data": base64.b64encode(arr.tobytes()).decode(),
+        }
     return value  # shared.codec packs ndarrays natively
 
 

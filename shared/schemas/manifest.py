@@ -43,7 +43,7 @@ class WeightManifest(BaseModel):
 
 
 class WeightAnnouncement(BaseModel):
-    """"Version N is current": sent on publish and on rollback. `sequence` only grows, so a rollback to an
+    """ "Version N is current": sent on publish and on rollback. `sequence` only grows, so a rollback to an
     older version still supersedes earlier announcements."""
 
     manifest: WeightManifest

@@ -52,7 +52,9 @@ class RedisServer:
                 pass  # still replaying the AOF
             except redis.exceptions.ConnectionError:
                 if self._proc.poll() is not None:
-                    raise RuntimeError(f"redis-server exited with {self._proc.returncode}; see {self.data_dir}") from None
+                    raise RuntimeError(
+                        f"redis-server exited with {self._proc.returncode}; see {self.data_dir}"
+                    ) from None
             if time.monotonic() > deadline:
                 raise TimeoutError(f"redis-server on port {self.port} not ready after {timeout_s}s")
             time.sleep(0.02)

@@ -1,5 +1,7 @@
 """The private redis-server fixture: real server, killed and restarted with AOF on."""
 
+import contextlib
+
 import redis
 
 from shared.redis_client import connect
@@ -12,10 +14,8 @@ def test_acknowledged_writes_survive_sigkill(redis_server: RedisServer, redis_se
     entry_id = client.xadd("tandem:test", {"payload": b"\x00\x01"})
     client.set("manifest:1", b"{}")
     redis_server.kill()
-    try:
-        client.ping()
-    except redis.exceptions.ConnectionError:
-        pass  # down, as expected (or the retry already failed over to the restart)
+    with contextlib.suppress(redis.exceptions.ConnectionError):
+        client.ping()  # down now: the client's retries give up
     redis_server.start()
     # The same client reconnects by itself after the restart.
     assert client.get("manifest:1") == b"{}"
