@@ -82,9 +82,7 @@ def spherical_kmeans(x: ArrayLike, k: int, n_iter: int = 100, n_init: int = 8, s
         raise ValueError("cannot cluster zero embeddings")
     k = max(1, min(k, len(np.unique(u.round(12), axis=0))))
     rng = np.random.default_rng(seed)
-    labels, centroids, _ = max(
-        (_kmeans_once(u, k, n_iter, rng) for _ in range(n_init)), key=lambda run: run[2]
-    )
+    labels, centroids, _ = max((_kmeans_once(u, k, n_iter, rng) for _ in range(n_init)), key=lambda run: run[2])
     return Clustering(labels=labels, centroids=centroids)
 
 

@@ -30,7 +30,8 @@ Reason = Literal[
     "black_frames",
     "corrupted_frames",
     "blurred_frames",
-    "static_video",
+    "frozen_frames",
+    "static_segment",
     # validity screen: state-action correctness
     "inactivity",
     "extreme_values",
@@ -48,7 +49,8 @@ SCREEN_REASONS: tuple[Reason, ...] = (
     "black_frames",
     "corrupted_frames",
     "blurred_frames",
-    "static_video",
+    "frozen_frames",
+    "static_segment",
     "inactivity",
     "extreme_values",
     "action_state_mismatch",
@@ -114,6 +116,15 @@ class EpisodeRecord(BaseModel):
         return mask
 
 
+class UnreadableFile(BaseModel):
+    """A file under the data root that could not be read as an episode (removed as ``schema``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    path: str
+    reason: str
+
+
 class DatasetManifest(BaseModel):
     """All episodes under one data root and how curation routed them."""
 
@@ -124,6 +135,7 @@ class DatasetManifest(BaseModel):
     data_root: str = Field(description="directory the episode paths are relative to")
     config: dict[str, Any] = Field(description="the curation settings that produced this manifest")
     episodes: tuple[EpisodeRecord, ...]
+    unreadable: tuple[UnreadableFile, ...] = ()
 
     def kept(self, channel: Channel | None = None) -> list[EpisodeRecord]:
         """Kept episodes, optionally only those feeding ``channel``."""

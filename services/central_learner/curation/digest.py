@@ -1,0 +1,124 @@
+"""`EpisodeDigest`: what curation keeps of an episode after one read (no full videos in memory).
+
+Per-frame statistics of every recorded view, the trajectories and annotations, and composite frames
+at a few evenly spaced steps (for the video encoder). Reading an episode, digesting it and dropping
+the `Episode` keeps a corpus of hundreds of episodes within a few hundred MB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.central_learner.curation.manifest import Source
+from services.central_learner.curation.visual import FrameStats, frame_stats
+from shared.recording import Episode, EpisodeMeta, Outcome
+from shared.views import VIEW_ORDER
+
+F64 = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+
+def frame_indices(valid: NDArray[np.bool_], count: int) -> NDArray[np.int64]:
+    """``count`` evenly spaced indices among the True entries of ``valid`` (all steps if none is)."""
+    steps = np.flatnonzero(valid)
+    if len(steps) == 0:
+        steps = np.arange(len(valid))
+    if len(steps) == 0:
+        raise ValueError("cannot pick frames from an episode with no steps")
+    pick = np.linspace(0, len(steps) - 1, count).round().astype(np.int64)
+    return steps[pick]
+
+
+def episode_frames(episode: Episode, steps: NDArray[np.int64]) -> U8:
+    """(K, S, 3S, 3) composite frames (head, left, right; zeros for absent views) at ``steps``."""
+    if not episode.images:
+        raise ValueError(f"{episode.path}: read without images; embeddings need them")
+    return np.concatenate([episode.images[v][steps] for v in VIEW_ORDER], axis=2)
+
+
+@dataclass(frozen=True)
+class EpisodeDigest:
+    episode_id: str
+    path: str
+    """Relative to the data root."""
+    meta: EpisodeMeta
+    status: str
+    num_steps: int
+    missing_channels: tuple[str, ...]
+    issues: tuple[str, ...]
+    state: F64
+    action: F64
+    timestamps: dict[str, NDArray[np.int64]]
+    language: str
+    language_changes: tuple[tuple[int, str], ...]
+    progress: NDArray[np.float32]
+    confidence: NDArray[np.float32] | None
+    outcome: Outcome | None
+    frames: dict[str, FrameStats]
+    """Recorded views only."""
+    clip_steps: NDArray[np.int64]
+    clip_frames: NDArray[np.uint8]
+    """(K, S, 3S, 3) composites at ``clip_steps``."""
+
+    @property
+    def source(self) -> Source:
+        return source_kind(self.meta)
+
+    @property
+    def control_interface(self) -> str:
+        return control_interface(self.meta)
+
+    @property
+    def group(self) -> str:
+        """Episodes are compared only within (task, embodiment, control interface)."""
+        return f"{self.meta.task}|{self.meta.embodiment}|{self.control_interface}"
+
+    @property
+    def fs(self) -> float:
+        return 1.0 / self.meta.dt
+
+
+def source_kind(meta: EpisodeMeta) -> Source:
+    """human clips by embodiment; robot episodes from an edge actor; everything generated is sim."""
+    if meta.embodiment == "human":
+        return "human"
+    return "robot" if meta.info.get("real_robot", False) else "sim"
+
+
+def control_interface(meta: EpisodeMeta) -> str:
+    """How the actions were produced (scripted expert, teleoperation, policy, ego video ...)."""
+    value = meta.info.get("control_interface") or meta.producer or "unknown"
+    return str(value)
+
+
+def digest(episode: Episode, root: Path, clip_frames: int = 24) -> EpisodeDigest:
+    """Digest an episode read with images. ``root`` is the data root its path is made relative to."""
+    try:
+        rel = episode.path.resolve().relative_to(root.resolve())
+    except ValueError:
+        rel = Path(episode.path.name)
+    steps = frame_indices(np.ones(episode.num_steps, bool), clip_frames) if episode.num_steps else np.zeros(0, int)
+    return EpisodeDigest(
+        episode_id=rel.with_suffix("").as_posix(),
+        path=rel.as_posix(),
+        meta=episode.meta,
+        status=episode.status,
+        num_steps=episode.num_steps,
+        missing_channels=episode.missing_channels,
+        issues=episode.issues,
+        state=episode.state,
+        action=episode.action,
+        timestamps=episode.timestamps,
+        language=episode.language,
+        language_changes=episode.language_changes,
+        progress=episode.progress,
+        confidence=episode.confidence,
+        outcome=episode.outcome,
+        frames={v: frame_stats(episode.images[v]) for v in episode.meta.views if v in episode.images},
+        clip_steps=steps,
+        clip_frames=episode_frames(episode, steps) if len(steps) else np.zeros((0, 1, 3, 3), np.uint8),
+    )

@@ -1,0 +1,318 @@
+"""The task-independent validity screen (paper Sec. "Data Preprocessing Pipeline").
+
+`screen_episode` runs every check on one `EpisodeDigest` and returns its findings. A finding with
+step spans marks those steps unusable; one without spans condemns the whole episode (a missing
+channel, an unreadable instruction, actions that lag the state). An episode whose unusable steps
+exceed ``max_invalid_fraction`` is removed as well. The screen never reads the generator's ground
+truth: only what a real logger would have recorded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.central_learner.curation import kinematics as kin
+from services.central_learner.curation import visual as vis
+from services.central_learner.curation.crossmodal import instruction_names_object
+from services.central_learner.curation.digest import EpisodeDigest
+from services.central_learner.curation.manifest import Finding, Reason, merge_spans, span_length, spans_from_mask
+from services.central_learner.curation.quality import ee_positions
+from services.central_learner.curation.reference import CorpusReference, episode_lag_fit, words
+from shared.recording import schema as fmt
+
+B = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ScreenConfig:
+    """Thresholds of the validity screen. Physical ones are per native block kind, per control step."""
+
+    min_steps: int = 8
+    max_invalid_fraction: float = 0.5
+    """Remove an episode when more than this share of its steps is unusable."""
+    gap_factor: float = 1.5
+    """A log-time step longer than this many control periods is a gap."""
+    skew_factor: float = 0.5
+    """A channel whose log time differs from the state's by more than this many periods is out of step."""
+    black_level: float = 12.0
+    """A frame whose 99th-percentile luminance is below this (0..255) is black."""
+    blur_ratio: float = 0.15
+    """Sharper than this fraction of the view's corpus median, or the frame is blurred."""
+    noise_ratio: float = 12.0
+    """Sharper than this multiple of the view's corpus median, or the frame is corrupted (noise)."""
+    novelty_level: float = 40.0
+    """Mean absolute intensity by which a frame departs from both neighbours beyond their own difference."""
+    frozen_steps: int = 3
+    """Identical consecutive frames in one view for this many steps ..."""
+    frozen_motion_m: float = 0.01
+    """... while an end-effector moves this far (or another view changes) make a frozen view."""
+    static_steps: int = 8
+    """State, action and every view bit-identical for this many steps: the recording stalled."""
+    inactivity_s: float = 4.0
+    """Every block slower than `still_speed` for this long is prolonged inactivity."""
+    still_speed: Mapping[str, float] = field(
+        default_factory=lambda: {"joints": 0.02, "gripper": 0.02, "points": 0.005, "position": 0.005, "rotation": 0.02}
+    )
+    spike: Mapping[str, float] = field(
+        default_factory=lambda: {"joints": 0.6, "gripper": 0.7, "points": 0.06, "position": 0.12, "rotation": 0.9}
+    )
+    """A value that jumps this far from both neighbours (and back) in one step is an extreme value."""
+    value_range: Mapping[str, tuple[float, float]] = field(
+        default_factory=lambda: {
+            "joints": (-2 * np.pi, 2 * np.pi),
+            "gripper": (-0.05, 1.05),
+            "points": (-0.3, 0.3),
+            "position": (-3.0, 3.0),
+            "rotation": (-3.3, 3.3),
+        }
+    )
+    max_lag: int = 10
+    lag_tolerance: int = 2
+    """Best lag this many steps away from the corpus's (and clearly better) is an action-state lag."""
+    lag_gain: float = 0.5
+    """... clearly better: its error is below this fraction of the error at the corpus lag."""
+    mismatch_ratio: float = 5.0
+    """Tracking error above this multiple of the corpus's is an action-state mismatch."""
+    min_words: int = 2
+    known_word_share: float = 0.5
+    """At least this share of an instruction's words must occur in other episodes' instructions."""
+    vocabulary_min_episodes: int = 5
+
+
+@dataclass(frozen=True)
+class ScreenResult:
+    findings: tuple[Finding, ...]
+    invalid_spans: tuple[tuple[int, int], ...]
+    removed_by: tuple[Finding, ...]
+    """Empty when the episode passes."""
+
+    @property
+    def passed(self) -> bool:
+        return not self.removed_by
+
+
+def _finding(reason: Reason, detail: str, mask: B | None = None) -> Finding:
+    return Finding(reason=reason, detail=detail, spans=() if mask is None else spans_from_mask(mask))
+
+
+def _steps_text(mask: B) -> str:
+    idx = np.flatnonzero(mask)
+    head = ", ".join(str(i) for i in idx[:6])
+    return f"steps {head}{' ...' if len(idx) > 6 else ''} ({len(idx)})"
+
+
+# ------------------------------------------------------------------------------------ data structure
+
+
+def check_schema(d: EpisodeDigest, cfg: ScreenConfig) -> list[Finding]:
+    out: list[Finding] = []
+    if d.missing_channels:
+        out.append(_finding("schema", f"missing channels {', '.join(d.missing_channels)}"))
+    if d.status != "complete":
+        out.append(_finding("schema", f"recording status {d.status!r}: the writer never closed it normally"))
+    if d.num_steps < cfg.min_steps:
+        out.append(_finding("schema", f"{d.num_steps} steps, fewer than {cfg.min_steps}"))
+    if d.outcome is None:
+        out.append(_finding("schema", "no episode outcome record"))
+    required = [fmt.STATE_TOPIC, fmt.ACTION_TOPIC, *(fmt.rgb_topic(v) for v in d.meta.views)]
+    absent = np.zeros(d.num_steps, dtype=bool)
+    for topic in required:
+        if topic in d.timestamps:
+            absent |= d.timestamps[topic] < 0
+    if absent.any():
+        out.append(_finding("schema", f"messages missing or malformed at {_steps_text(absent)}", absent))
+    elif d.issues and not d.missing_channels:
+        out.append(_finding("schema", "; ".join(d.issues[:3])))
+    progress = d.progress.astype(np.float64)
+    bad_progress = ~np.isfinite(progress) | (progress < -1e-6) | (progress > 1 + 1e-6)
+    if d.num_steps and bad_progress.all() and fmt.SUBTASK_TOPIC not in d.missing_channels:
+        out.append(_finding("schema", "task progress annotation outside [0, 1] at every step"))
+    return out
+
+
+def check_language(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> list[Finding]:
+    texts = [text for _, text in d.language_changes] or [d.language]
+    for text in texts:
+        w = words(text)
+        if not text.strip():
+            return [_finding("language", "empty instruction")]
+        if len(w) < cfg.min_words:
+            return [_finding("language", f"instruction {text!r} has fewer than {cfg.min_words} words")]
+        if ref.episodes >= cfg.vocabulary_min_episodes:
+            # A word used by this episode alone (count 1) is unknown to the corpus.
+            known = np.mean([ref.word_episodes.get(x, 0) >= 2 for x in w])
+            if known < cfg.known_word_share:
+                return [_finding("language", f"instruction {text!r}: only {known:.0%} of its words are known")]
+    return []
+
+
+def check_timestamps(d: EpisodeDigest, cfg: ScreenConfig) -> list[Finding]:
+    clock = d.timestamps.get(fmt.STATE_TOPIC)
+    if clock is None or d.num_steps < 2:
+        return []
+    period = d.meta.dt * 1e9
+    out: list[Finding] = []
+    present = clock >= 0
+    t = clock.astype(np.float64)
+    step = np.diff(t)
+    both = present[1:] & present[:-1]
+    backwards = np.zeros(d.num_steps, dtype=bool)
+    backwards[1:] = both & (step <= 0)
+    if backwards.any():
+        out.append(_finding("timestamps", f"log time not increasing at {_steps_text(backwards)}", backwards))
+    gap = np.zeros(d.num_steps, dtype=bool)
+    gap[1:] = both & (step > cfg.gap_factor * period)
+    if gap.any():
+        worst = float(np.max(step[gap[1:]]) / period)
+        out.append(_finding("timestamps", f"gap of up to {worst:.1f} periods before {_steps_text(gap)}", gap))
+    skewed = np.zeros(d.num_steps, dtype=bool)
+    for topic, times in d.timestamps.items():
+        if topic == fmt.STATE_TOPIC or len(times) != d.num_steps:
+            continue
+        ok = present & (times >= 0)
+        skewed |= ok & (np.abs(times.astype(np.float64) - t) > cfg.skew_factor * period)
+    if skewed.any():
+        out.append(_finding("timestamps", f"channels out of step with the state at {_steps_text(skewed)}", skewed))
+    return out
+
+
+# ------------------------------------------------------------------------------------ visual quality
+
+
+def _ee_motion_over_runs(d: EpisodeDigest, run_mask: B, min_motion_m: float) -> B:
+    """For each run of ``run_mask``: did an end-effector move more than ``min_motion_m`` from the
+    step before the run to its last step (motion the frozen frames failed to show)?"""
+    moved = np.zeros(d.num_steps, dtype=bool)
+    positions = ee_positions(d.state, d.meta.embodiment)
+    padded = np.concatenate([[False], run_mask, [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(padded))
+    for start, end in zip(edges[::2], edges[1::2], strict=True):
+        first = max(start - 1, 0)
+        dist = [np.linalg.norm(p[end - 1] - p[first]) for p in positions]
+        moved[start:end] = np.nanmax([*dist, 0.0]) > min_motion_m
+    return moved
+
+
+def check_visual(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> list[Finding]:
+    out: list[Finding] = []
+    kinds: tuple[Reason, ...] = ("black_frames", "blurred_frames", "corrupted_frames", "frozen_frames")
+    masks = {r: np.zeros(d.num_steps, dtype=bool) for r in kinds}
+    views: dict[Reason, set[str]] = {r: set() for r in kinds}
+    changes = {v: np.nan_to_num(st.change, nan=np.inf) for v, st in d.frames.items()}
+    for view, st in d.frames.items():
+        if len(st.brightness) != d.num_steps:
+            continue
+        black = vis.black_frames(st, cfg.black_level)
+        sharp = ref.sharpness.get((d.meta.embodiment, view))
+        found: dict[Reason, B] = {"black_frames": black}
+        if sharp is not None and sharp > 0:
+            found["blurred_frames"] = vis.blurred_frames(st, sharp, cfg.blur_ratio, black)
+            found["corrupted_frames"] = vis.corrupted_frames(st, sharp, cfg.noise_ratio, cfg.novelty_level, black)
+        frozen = vis.runs(vis.frozen_frames(st, level=0.01) & ~black, cfg.frozen_steps + 1)
+        if frozen.any():
+            others_move = np.zeros(d.num_steps, dtype=bool)
+            for other, ch in changes.items():
+                if other != view:
+                    others_move |= ch > 0.5
+            scene_moves = _ee_motion_over_runs(d, frozen, cfg.frozen_motion_m) | others_move
+            # The first frame of a run is the held original; the repeats are the defect.
+            repeats = frozen & np.concatenate([[False], frozen[:-1]])
+            found["frozen_frames"] = repeats & scene_moves
+        for reason, mask in found.items():
+            if mask.any():
+                masks[reason] |= mask
+                views[reason].add(view)
+    for reason, mask in masks.items():
+        if mask.any():
+            out.append(_finding(reason, f"{', '.join(sorted(views[reason]))} view: {_steps_text(mask)}", mask))
+    return out
+
+
+# ------------------------------------------------------------------------------- state-action checks
+
+
+def check_motion(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> list[Finding]:
+    out: list[Finding] = []
+    if d.state.shape != d.action.shape or d.num_steps < cfg.min_steps:
+        return out
+    emb = d.meta.embodiment
+    blocks = kin.blocks(emb)
+    human = d.source == "human"
+
+    identical = kin.identical_steps(d.state) & kin.identical_steps(d.action)
+    for st in d.frames.values():
+        identical &= vis.frozen_frames(st, level=0.01)
+    static = vis.runs(identical, cfg.static_steps + 1)
+    static &= np.concatenate([[False], static[:-1]])  # the first step of a run is the original
+    if static.any():
+        out.append(_finding("static_segment", f"state, action and video frozen at {_steps_text(static)}", static))
+
+    still = kin.still_steps(d.state, blocks, cfg.still_speed, d.fs)
+    idle = vis.runs(still, round(cfg.inactivity_s * d.fs)) & ~static
+    if idle.any():
+        out.append(_finding("inactivity", f"no motion for {idle.sum() / d.fs:.1f} s at {_steps_text(idle)}", idle))
+
+    extreme = np.zeros(d.num_steps, dtype=bool)
+    named: set[str] = set()
+    for name, x in (("state", d.state), ("action", d.action)):
+        bad = kin.non_finite(x, allow_missing_blocks=human, embodiment=emb)
+        for b in blocks:
+            low, high = cfg.value_range[b.kind]
+            bad_b = kin.spike_steps(x, b, cfg.spike[b.kind]) | kin.out_of_range(x, b, low, high)
+            if bad_b.any():
+                named.add(f"{name} {b.name}")
+            bad |= bad_b
+        extreme |= bad
+    if extreme.any():
+        out.append(
+            _finding("extreme_values", f"{'; '.join(sorted(named)) or 'non-finite'}: {_steps_text(extreme)}", extreme)
+        )
+
+    key = (emb, d.control_interface)
+    fit = episode_lag_fit(d, cfg.max_lag)
+    if fit is not None and key in ref.lag:
+        expected = ref.lag[key]
+        at_ref = fit.at(expected)
+        if abs(fit.best - expected) >= cfg.lag_tolerance and fit.error.min() < cfg.lag_gain * at_ref:
+            detail = f"state follows the action at lag {fit.best} steps, the corpus at {expected}"
+            out.append(_finding("action_state_mismatch", detail))
+        elif at_ref > cfg.mismatch_ratio * max(ref.tracking_error[key], 1e-9):
+            detail = f"tracking error {at_ref:.3f}, {at_ref / ref.tracking_error[key]:.1f}x the corpus's"
+            out.append(_finding("action_state_mismatch", detail))
+    return out
+
+
+# ----------------------------------------------------------------------------- cross-modal consistency
+
+
+def check_instruction(d: EpisodeDigest) -> list[Finding]:
+    moved = d.outcome.moved_object if d.outcome is not None else None
+    if not moved:
+        return []
+    attributes = d.meta.object_attributes.get(moved.rsplit("/", maxsplit=1)[-1], {})
+    if not instruction_names_object(d.language, moved, attributes):
+        return [_finding("instruction_mismatch", f"instruction {d.language!r} does not name the moved {moved!r}")]
+    return []
+
+
+# ------------------------------------------------------------------------------------------ together
+
+
+def screen_episode(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> ScreenResult:
+    findings = [
+        *check_schema(d, cfg),
+        *check_language(d, ref, cfg),
+        *check_timestamps(d, cfg),
+        *check_visual(d, ref, cfg),
+        *check_motion(d, ref, cfg),
+        *check_instruction(d),
+    ]
+    spans = merge_spans([s for f in findings for s in f.spans])
+    whole = tuple(f for f in findings if not f.spans)
+    too_much = d.num_steps == 0 or span_length(spans) > cfg.max_invalid_fraction * d.num_steps
+    removed = tuple(findings) if too_much and findings else whole
+    return ScreenResult(findings=tuple(findings), invalid_spans=spans, removed_by=removed)
