@@ -6,7 +6,7 @@ import hashlib
 import hmac
 import json
 
-from shared.schemas.manifest import WeightManifest
+from shared.schemas.manifest import WeightAnnouncement, WeightManifest
 
 
 class SignatureError(ValueError):
@@ -37,3 +37,27 @@ def verify(manifest: WeightManifest, key: bytes) -> None:
 
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def _announcement_payload(ann: WeightAnnouncement) -> bytes:
+    body = ann.model_dump(mode="json", exclude={"signature", "inline"})
+    return json.dumps(body, sort_keys=True, separators=(",", ":")).encode()
+
+
+def sign_announcement(ann: WeightAnnouncement, key: bytes) -> WeightAnnouncement:
+    """Sign an announcement's sequence, reason and chunking together with its (already signed) manifest."""
+    if not key:
+        raise ValueError("an empty HMAC key signs nothing; set TANDEM_MANIFEST_KEY")
+    digest = hmac.new(key, _announcement_payload(ann), hashlib.sha256).hexdigest()
+    return ann.model_copy(update={"signature": digest})
+
+
+def verify_announcement(ann: WeightAnnouncement, key: bytes) -> None:
+    """Raise `SignatureError` unless both the announcement and its manifest are validly signed under `key`."""
+    verify(ann.manifest, key)
+    what = f"announcement #{ann.sequence} of {ann.manifest.name} v{ann.manifest.version}"
+    if not ann.signature:
+        raise SignatureError(f"{what} is unsigned")
+    expected = hmac.new(key, _announcement_payload(ann), hashlib.sha256).hexdigest()
+    if not hmac.compare_digest(expected, ann.signature):
+        raise SignatureError(f"{what} has a bad signature")

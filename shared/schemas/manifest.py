@@ -52,3 +52,8 @@ class WeightAnnouncement(BaseModel):
     chunk_size: int = Field(ge=1, description="bytes per chunk served by the blob queryable")
     chunks: int = Field(ge=0)
     inline: WireBytes | None = Field(None, description="small blobs (residual adapters) travel inline")
+    signature: str | None = Field(
+        None,
+        description="hex HMAC-SHA256 over every field but `inline` (covered by the manifest's sha256), so a "
+        "replayed manifest cannot be re-announced with a new sequence or reason; nodes refuse it without",
+    )
