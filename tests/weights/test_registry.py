@@ -1,6 +1,7 @@
 """The weight registry against a real redis-server: statuses, monotonic versions, sequences, durability."""
 
 import pytest
+
 from services.central_learner.registry import RegistryError, UnknownVersionError, WeightRegistry
 from shared.artifacts import ArtifactStore
 from shared.schemas.manifest import DataSummary
