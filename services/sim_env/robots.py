@@ -1,0 +1,295 @@
+"""The robot layer: which bodies an embodiment adds to a scene and how its native vectors map to MuJoCo.
+
+`ROBOTS` maps an embodiment name (see `shared.embodiments`) to a `RobotSpec`: it adds its bodies and
+cameras to a scene (`build`) and, once compiled, gives a `BoundRobot` that reads the native state and
+executes native actions. Tasks never see joints: their experts command every "side" (an arm, or a
+hand) with a world-frame tool pose and a gripper opening, and `BoundRobot.action_from_targets` turns
+that into the embodiment's native action.
+
+How to add an embodiment (e.g. the human source in `services/sim_env/human/`): write a class that
+satisfies `RobotSpec` (its `bind` returns a `BoundRobot`), call ``register_robot(MyRobot())`` at import
+time of your module, add its name to the `embodiments` of the tasks it supports with
+``services.sim_env.tasks.add_embodiment(task_name, "human")``, and call
+``services.sim_env.registration.register_envs()`` so that `gymnasium.make` and `ENV_IDS` know it.
+
+Native layouts (`shared.embodiments`): arm7 = [right joints 7, right ee pose 6, right gripper 1];
+biarm = left block then right block. ee poses are position + axis-angle of the `tcp` site in the
+head-camera frame (MuJoCo camera convention: x right, y up, looking along -z).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Protocol
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from services.sim_env.ik import ARM_XML, N_ARM_JOINTS, ArmIK
+from shared.embodiments import Embodiment, get_embodiment
+from shared.geometry import make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
+
+F64 = NDArray[np.float64]
+
+HOME_JOINTS: F64 = np.array([-1.433, 1.368, 1.828, 2.26, -1.251, 1.636, 0.864])
+"""Joint home of a right arm: tcp at (0.30, -0.10, 0.25) in its base frame, pointing down (yaw pi),
+elbow out to the right. A left arm uses the mirror image (`mirror_joints`)."""
+ELBOW_OUT: F64 = np.array([0.1, -0.35, 0.35])
+"""Where the IK pulls a right arm's elbow, in its base frame (mirrored in y for a left arm)."""
+_MIRROR = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+def mirror_joints(q: F64) -> F64:
+    """Joints of the arm mirrored through the base's xz plane (z-axis joints change sign)."""
+    return _MIRROR * q
+
+
+def home_joints(side: str) -> F64:
+    return HOME_JOINTS if side == "right" else mirror_joints(HOME_JOINTS)
+
+
+def elbow_target(side: str) -> F64:
+    return ELBOW_OUT * (1.0 if side == "right" else np.array([1.0, -1.0, 1.0]))
+
+
+FINGER_TRAVEL = 0.045
+"""Per-finger travel (m): gripper opening fraction 1 = both fingers at 0.045 m, a 9 cm gap."""
+HEAD_CAMERA = "head"
+
+
+class BoundRobot(Protocol):
+    """A robot attached to one compiled scene (one episode)."""
+
+    def reset(self, joint_offsets: tuple[float, ...]) -> None:
+        """Put the robot in its initial configuration (writes qpos and ctrl; no mj_forward)."""
+        ...
+
+    def state(self) -> F64:
+        """(d_e,) native state at the current time."""
+        ...
+
+    def apply(self, action: F64) -> F64:
+        """Write the controls for one native action; returns the action as executed (d_e,)."""
+        ...
+
+    def ee_world(self) -> dict[str, F64]:
+        """Side -> (4, 4) tool pose in the world."""
+        ...
+
+    def action_from_targets(self, targets: Mapping[str, tuple[F64, float]]) -> F64:
+        """Side -> (world tool pose (4, 4), gripper opening in [0, 1]) -> (d_e,) native action."""
+        ...
+
+
+class RobotSpec(Protocol):
+    """Registry entry: adds the embodiment to a scene and binds it once the scene is compiled."""
+
+    name: str
+    sides: tuple[str, ...]
+    """Which tools the expert can command ("right", or "left" and "right")."""
+    views: Mapping[str, str | None]
+    """View name (head, left, right) -> camera name in the compiled model, None if the view is absent."""
+
+    @property
+    def embodiment(self) -> Embodiment: ...
+
+    def build(self, spec: mujoco.MjSpec) -> None: ...
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> BoundRobot: ...
+
+    def action_bounds(self) -> tuple[F64, F64]:
+        """(low, high) of the native action space."""
+        ...
+
+    def state_bounds(self) -> tuple[F64, F64]:
+        """(low, high) of the native state."""
+        ...
+
+
+def camera_world(data: mujoco.MjData, cam_id: int) -> F64:
+    """(4, 4) pose of camera `cam_id` in the world."""
+    return make_pose(data.cam_xmat[cam_id].reshape(3, 3), data.cam_xpos[cam_id])
+
+
+@dataclass(frozen=True)
+class ArmMount:
+    side: str
+    pos: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ArmRobot:
+    """One or more copies of `assets/arm.xml`, each with a wrist camera, plus the scene's head camera."""
+
+    name: str
+    mounts: tuple[ArmMount, ...]
+
+    @property
+    def embodiment(self) -> Embodiment:
+        return get_embodiment(self.name)
+
+    @property
+    def sides(self) -> tuple[str, ...]:
+        return tuple(m.side for m in self.mounts)
+
+    @property
+    def views(self) -> Mapping[str, str | None]:
+        out: dict[str, str | None] = {"head": HEAD_CAMERA, "left": None, "right": None}
+        for m in self.mounts:
+            out[m.side] = f"{m.side}/wrist"
+        return MappingProxyType(out)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        for m in self.mounts:
+            frame = spec.worldbody.add_frame(pos=list(m.pos))
+            spec.attach(mujoco.MjSpec.from_file(str(ARM_XML)), prefix=f"{m.side}/", frame=frame)
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData) -> BoundArms:
+        return BoundArms(self, model, data)
+
+    def action_bounds(self) -> tuple[F64, F64]:
+        rng = _arm_joint_ranges()
+        lo = np.concatenate([rng[:, 0], np.full(3, -2.0), np.full(3, -2 * np.pi), [0.0]])
+        hi = np.concatenate([rng[:, 1], np.full(3, 2.0), np.full(3, 2 * np.pi), [1.0]])
+        return np.tile(lo, len(self.mounts)), np.tile(hi, len(self.mounts))
+
+    def state_bounds(self) -> tuple[F64, F64]:
+        # Joints can overshoot their soft limits slightly; rotations are axis-angle with angle <= pi.
+        rng = _arm_joint_ranges()
+        lo = np.concatenate([rng[:, 0] - 0.2, np.full(3, -3.0), np.full(3, -3.2), [0.0]])
+        hi = np.concatenate([rng[:, 1] + 0.2, np.full(3, 3.0), np.full(3, 3.2), [1.0]])
+        return np.tile(lo, len(self.mounts)), np.tile(hi, len(self.mounts))
+
+
+@functools.cache
+def _arm_joint_ranges() -> F64:
+    """(7, 2) joint limits of `assets/arm.xml`."""
+    model = mujoco.MjModel.from_xml_path(str(ARM_XML))
+    return model.jnt_range[:N_ARM_JOINTS].copy()
+
+
+@dataclass
+class _ArmHandles:
+    side: str
+    base: F64  # (4, 4) base pose in the world
+    qpos: NDArray[np.int64]  # qpos addresses of the 7 joints
+    finger_qpos: NDArray[np.int64]
+    ctrl: NDArray[np.int64]  # actuator ids of the 7 joints
+    finger_ctrl: NDArray[np.int64]
+    tcp_site: int
+    ik: ArmIK
+    native: slice  # this arm's block in the native vector
+
+
+class BoundArms:
+    """Arms of one compiled scene: native state, IK execution of ee targets, action bounds."""
+
+    def __init__(self, robot: ArmRobot, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.robot = robot
+        self.model = model
+        self.data = data
+        self.head_cam = model.camera(HEAD_CAMERA).id
+        self.arms: list[_ArmHandles] = []
+        emb = robot.embodiment
+        for i, m in enumerate(robot.mounts):
+            p = f"{m.side}/"
+            joints = [model.joint(f"{p}j{k}") for k in range(1, N_ARM_JOINTS + 1)]
+            fingers = [model.joint(f"{p}finger_a"), model.joint(f"{p}finger_b")]
+            start = emb.native_slices[f"{m.side}.arm_joints"].start
+            assert start == i * 14, (emb.name, m.side)
+            self.arms.append(
+                _ArmHandles(
+                    side=m.side,
+                    base=make_pose(np.eye(3), m.pos),
+                    qpos=np.array([j.qposadr[0] for j in joints]),
+                    finger_qpos=np.array([j.qposadr[0] for j in fingers]),
+                    ctrl=np.array([model.actuator(f"{p}j{k}").id for k in range(1, N_ARM_JOINTS + 1)]),
+                    finger_ctrl=np.array([model.actuator(f"{p}finger_a").id, model.actuator(f"{p}finger_b").id]),
+                    tcp_site=model.site(f"{p}tcp").id,
+                    ik=ArmIK(home_joints(m.side), elbow_target(m.side)),
+                    native=slice(start, start + 14),
+                )
+            )
+
+    def reset(self, joint_offsets: tuple[float, ...]) -> None:
+        offsets = np.asarray(joint_offsets) if joint_offsets else np.zeros(N_ARM_JOINTS)
+        for arm in self.arms:
+            q0 = home_joints(arm.side) + offsets
+            self.data.qpos[arm.qpos] = q0
+            self.data.qpos[arm.finger_qpos] = FINGER_TRAVEL
+            self.data.ctrl[arm.ctrl] = q0
+            self.data.ctrl[arm.finger_ctrl] = FINGER_TRAVEL
+            arm.ik.reset(q0)
+
+    def _cam_world(self) -> F64:
+        return camera_world(self.data, self.head_cam)
+
+    def _tcp_world(self, arm: _ArmHandles) -> F64:
+        return make_pose(self.data.site_xmat[arm.tcp_site].reshape(3, 3), self.data.site_xpos[arm.tcp_site])
+
+    def state(self) -> F64:
+        cam_inv = se3_inverse(self._cam_world())
+        out = np.empty(14 * len(self.arms))
+        for arm in self.arms:
+            block = out[arm.native]
+            block[:7] = self.data.qpos[arm.qpos]
+            block[7:13] = matrix_to_pose6(cam_inv @ self._tcp_world(arm))
+            block[13] = np.clip(self.data.qpos[arm.finger_qpos].sum() / (2 * FINGER_TRAVEL), 0.0, 1.0)
+        return out
+
+    def apply(self, action: F64) -> F64:
+        cam = self._cam_world()
+        executed = np.array(action, dtype=np.float64)
+        for arm in self.arms:
+            block = executed[arm.native]
+            target_world = cam @ pose6_to_matrix(block[7:13])
+            q = arm.ik.solve(se3_inverse(arm.base) @ target_world)
+            block[:7] = q
+            self.data.ctrl[arm.ctrl] = q
+            self.data.ctrl[arm.finger_ctrl] = np.clip(block[13], 0.0, 1.0) * FINGER_TRAVEL
+        return executed
+
+    def ee_world(self) -> dict[str, F64]:
+        return {arm.side: self._tcp_world(arm) for arm in self.arms}
+
+    def action_from_targets(self, targets: Mapping[str, tuple[F64, float]]) -> F64:
+        cam_inv = se3_inverse(self._cam_world())
+        out = np.empty(14 * len(self.arms))
+        for arm in self.arms:
+            pose, grip = targets[arm.side]
+            block = out[arm.native]
+            # Joint slots carry the last IK solution; the env replaces them by this step's solution.
+            block[:7] = arm.ik.config.q[:7]
+            block[7:13] = matrix_to_pose6(cam_inv @ pose)
+            block[13] = grip
+        return out
+
+
+ARM_Y = 0.18
+"""Lateral offset of an arm base from the head camera's plane of symmetry (like a torso's shoulders)."""
+
+_ROBOTS: dict[str, RobotSpec] = {}
+ROBOTS: Mapping[str, RobotSpec] = MappingProxyType(_ROBOTS)
+
+
+def register_robot(robot: RobotSpec) -> None:
+    """Add an embodiment driver; its name must be a registered `shared.embodiments` name."""
+    get_embodiment(robot.name)
+    if robot.name in _ROBOTS:
+        raise ValueError(f"robot {robot.name!r} is already registered")
+    _ROBOTS[robot.name] = robot
+
+
+def get_robot(name: str) -> RobotSpec:
+    try:
+        return ROBOTS[name]
+    except KeyError:
+        raise KeyError(f"unknown embodiment {name!r} for sim_env; known: {', '.join(ROBOTS)}") from None
+
+
+register_robot(ArmRobot("arm7", (ArmMount("right", (0.0, -ARM_Y, 0.0)),)))
+register_robot(ArmRobot("biarm", (ArmMount("left", (0.0, ARM_Y, 0.0)), ArmMount("right", (0.0, -ARM_Y, 0.0)))))

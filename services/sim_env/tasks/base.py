@@ -1,0 +1,164 @@
+"""The task layer: what a task adds to a scene, how its subtasks are detected, and its expert plan.
+
+A task is a `Task` subclass plus a `TaskSpec` (its registry entry). Per episode the env calls
+`sample` (draw objects and placements for the split), `build` (add them to the scene spec), then,
+once compiled, `bind` and each step `conditions` (one raw bool per subtask; the env latches them in
+order) and, for the expert, `plan`.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from services.sim_env.expert import Segment
+from services.sim_env.variation import ObjectLook, Placement, SplitSpec, Variation
+
+F64 = NDArray[np.float64]
+Category = Literal["pnp_easy", "pnp_hard", "long_horizon"]
+CATEGORIES: tuple[Category, ...] = ("pnp_easy", "pnp_hard", "long_horizon")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Registry entry of a task."""
+
+    name: str
+    category: Category
+    subtasks: tuple[str, ...]
+    embodiments: tuple[str, ...]
+    max_steps: int
+    """Control steps before truncation (the expert needs well under this)."""
+    description: str
+    factory: Callable[[], Task] = field(repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.category not in CATEGORIES:
+            raise ValueError(f"task {self.name}: category must be one of {CATEGORIES}, got {self.category!r}")
+        if not self.subtasks:
+            raise ValueError(f"task {self.name}: needs at least one subtask")
+
+
+@dataclass(frozen=True)
+class Sampled:
+    """What a task draws for one episode (merged into the `Variation`)."""
+
+    objects: dict[str, ObjectLook]
+    placements: dict[str, Placement]
+    params: dict[str, float] = field(default_factory=dict)
+
+
+class Sim:
+    """Named accessors on a compiled scene, so that subtask code reads like the condition it checks."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.data = data
+        self._finger_geoms = {
+            side: {model.geom(f"{side}/pad_a").id, model.geom(f"{side}/pad_b").id}
+            for side in ("left", "right")
+            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{side}/pad_a") >= 0
+        }
+        self.sides = tuple(self._finger_geoms)
+
+    def body_pos(self, name: str) -> F64:
+        return self.data.body(name).xpos.copy()
+
+    def body_pose(self, name: str) -> F64:
+        b = self.data.body(name)
+        out = np.eye(4)
+        out[:3, :3] = b.xmat.reshape(3, 3)
+        out[:3, 3] = b.xpos
+        return out
+
+    def body_yaw(self, name: str) -> float:
+        R = self.data.body(name).xmat.reshape(3, 3)
+        return float(np.arctan2(R[1, 0], R[0, 0]))
+
+    def tilt(self, name: str) -> float:
+        """Angle (rad) between the body's z axis and the world's."""
+        return float(np.arccos(np.clip(self.data.body(name).xmat[8], -1.0, 1.0)))
+
+    def tcp(self, side: str) -> F64:
+        s = self.data.site(f"{side}/tcp")
+        out = np.eye(4)
+        out[:3, :3] = s.xmat.reshape(3, 3)
+        out[:3, 3] = s.xpos
+        return out
+
+    def joint_qpos(self, name: str) -> float:
+        return float(self.data.joint(name).qpos[0])
+
+    def gripper_opening(self, side: str) -> float:
+        q = self.data.joint(f"{side}/finger_a").qpos[0] + self.data.joint(f"{side}/finger_b").qpos[0]
+        return float(q / 0.09)
+
+    def finger_contacts(self, body: str) -> set[str]:
+        """Sides whose finger pads touch any geom of `body`."""
+        bid = self.model.body(body).id
+        out: set[str] = set()
+        geom_body = self.model.geom_bodyid
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = c.geom1, c.geom2
+            for a, b in ((g1, g2), (g2, g1)):
+                if geom_body[b] == bid:
+                    for side, pads in self._finger_geoms.items():
+                        if a in pads:
+                            out.add(side)
+        return out
+
+    def grasped(self, body: str, side: str | None = None) -> bool:
+        """Both pads of one hand (or of `side`) touch `body`."""
+        bid = self.model.body(body).id
+        geom_body = self.model.geom_bodyid
+        touched: set[int] = set()
+        for c in self.data.contact[: self.data.ncon]:
+            if geom_body[c.geom1] == bid:
+                touched.add(c.geom2)
+            elif geom_body[c.geom2] == bid:
+                touched.add(c.geom1)
+        sides = (side,) if side else tuple(self._finger_geoms)
+        return any(self._finger_geoms[s] <= touched for s in sides)
+
+
+class Task(ABC):
+    """One task's scene content, subtask detection and expert plan."""
+
+    spec: TaskSpec
+
+    @abstractmethod
+    def sample(self, rng: np.random.Generator, split: SplitSpec, sides: tuple[str, ...]) -> Sampled:
+        """Draw this episode's objects and placements for `split` (robot `sides` for layout choices)."""
+
+    @abstractmethod
+    def build(self, spec: mujoco.MjSpec, variation: Variation) -> None:
+        """Add the task's bodies to the scene spec."""
+
+    @abstractmethod
+    def instruction(self, variation: Variation) -> str: ...
+
+    @abstractmethod
+    def conditions(self, sim: Sim) -> tuple[bool, ...]:
+        """One bool per subtask: does its completion condition hold now."""
+
+    @abstractmethod
+    def plan(self, sim: Sim, sides: tuple[str, ...]) -> dict[str, list[Segment]]:
+        """The scripted expert's segments per side (built from the current state; absent sides hold)."""
+
+    def active_side(self, sim: Sim, sides: tuple[str, ...]) -> str:
+        """The arm that performs a one-arm task: the one on the side of the first object."""
+        if len(sides) == 1:
+            return sides[0]
+        y = sim.body_pos(self.objects[0])[1]
+        return "left" if y > 0 else "right"
+
+    @property
+    @abstractmethod
+    def objects(self) -> tuple[str, ...]:
+        """Names of the movable bodies (for `moved_object`), the manipulated one first."""
