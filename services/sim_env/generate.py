@@ -29,7 +29,8 @@ from services.sim_env import TASKS, make_env
 from services.sim_env.corruption import GROUND_TRUTH_KEY, Clip, Context, CorruptionSpec, assign, corrupt
 from services.sim_env.corruption import corruption_rng as make_corruption_rng
 from services.sim_env.env import TandemEnv
-from services.sim_env.human import BoundHuman
+from services.sim_env.human import BoundHuman, EstimatorConfig
+from services.sim_env.human import configure as configure_human
 from services.sim_env.registration import env_id
 from shared.embodiments import get_embodiment
 from shared.recording import EpisodeMeta, EpisodeWriter, Outcome, Step
@@ -51,6 +52,10 @@ class GenerateConfig:
     """Expert noise in [0, 1]."""
     image_size: int = 64
     corrupt: CorruptionSpec = field(default_factory=CorruptionSpec)
+    unreliable_fraction: float = 0.2
+    """Human source: fraction of clips whose pose estimate is unreliable (large noise, low confidence)."""
+    missing_fraction: float = 0.1
+    """Human source: fraction of clips without any pose estimate (NaN, confidence 0)."""
     show_progress: bool = True
 
 
@@ -161,6 +166,11 @@ def rollout(env: TandemEnv, config: GenerateConfig, index: int) -> Rollout:
             "category": spec.category,
             "terminated": bool(terminated),
             "truncated": bool(truncated),
+            **(
+                {"unreliable_fraction": config.unreliable_fraction, "missing_fraction": config.missing_fraction}
+                if isinstance(env.bound_robot, BoundHuman)
+                else {}
+            ),
         },
     )
     outcome = Outcome(
@@ -213,6 +223,9 @@ def generate(config: GenerateConfig) -> list[Path]:
         raise ValueError(f"--episodes must be >= 0, got {config.episodes}")
     config.out.mkdir(parents=True, exist_ok=True)
     plan = assign(config.corrupt, config.episodes, config.seed)
+    previous = configure_human(
+        EstimatorConfig(unreliable_fraction=config.unreliable_fraction, missing_fraction=config.missing_fraction)
+    )
     env = make_env(config.source, config.task, split=config.split, seed=config.seed, image_size=config.image_size)
     instructions = OtherInstructions(config)
     paths: list[Path] = []
@@ -238,6 +251,7 @@ def generate(config: GenerateConfig) -> list[Path]:
     finally:
         env.close()
         instructions.close()
+        configure_human(previous)
     return paths
 
 
@@ -259,6 +273,8 @@ def parse_args(argv: Sequence[str] | None = None) -> GenerateConfig:
         help="inject a corruption kind into this fraction of episodes (repeatable); a bare RATE spreads "
         "that total over every kind",
     )
+    p.add_argument("--unreliable-fraction", type=float, default=0.2, help="human: clips with unreliable poses")
+    p.add_argument("--missing-fraction", type=float, default=0.1, help="human: clips without poses")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     a = p.parse_args(argv)
     try:
@@ -275,6 +291,8 @@ def parse_args(argv: Sequence[str] | None = None) -> GenerateConfig:
         noise=a.noise,
         image_size=a.image_size,
         corrupt=spec,
+        unreliable_fraction=a.unreliable_fraction,
+        missing_fraction=a.missing_fraction,
         show_progress=not a.no_progress,
     )
 

@@ -10,6 +10,7 @@ import pytest
 
 from services.sim_env.corruption import GROUND_TRUTH_KEY, CorruptionSpec
 from services.sim_env.generate import GenerateConfig, generate, main
+from services.sim_env.human import active_config
 from shared.canonical import slot
 from shared.embodiments import get_embodiment
 from shared.recording import load_dataset, read_episode
@@ -112,3 +113,17 @@ def test_cli_writes_episodes_and_rejects_bad_corruption(tmp_path: Path, capsys: 
     with pytest.raises(SystemExit):
         main([*args, "--corrupt", "smudge=0.5"])
     assert "unknown corruption kinds" in capsys.readouterr().err
+
+
+def test_human_pose_quality_fractions_are_configurable(tmp_path: Path) -> None:
+    before = active_config()
+    missing = generate(_config(tmp_path / "m", "human", episodes=3, missing_fraction=1.0, unreliable_fraction=0.0))
+    clean = generate(_config(tmp_path / "g", "human", episodes=3, missing_fraction=0.0, unreliable_fraction=0.0))
+    noisy = generate(_config(tmp_path / "u", "human", episodes=3, missing_fraction=0.0, unreliable_fraction=1.0))
+    assert active_config() == before  # a run leaves the process-wide setting as it found it
+    for paths, quality in ((missing, "missing"), (clean, "good"), (noisy, "unreliable")):
+        for ep in (read_episode(p, images=False) for p in paths):
+            assert ep.ground_truth["pose_quality"] == quality
+            assert ep.confidence is not None
+            mean = float(np.mean(ep.confidence))
+            assert {"missing": mean == 0.0, "good": mean > 0.7, "unreliable": 0.0 < mean < 0.45}[quality]

@@ -7,7 +7,7 @@ See `services.sim_env.human.robot` for the hand, the attachment grasp and the tw
 estimated), and `services.sim_env.generate` for how a human clip is recorded.
 """
 
-from services.sim_env.human.estimator import EstimatorConfig, PoseEstimator, PoseQuality
+from services.sim_env.human.estimator import EstimatorConfig, PoseEstimator, PoseQuality, active_config, configure
 from services.sim_env.human.robot import BoundHuman, HumanRobot
 from services.sim_env.robots import ROBOTS, register_robot
 from services.sim_env.tasks import add_embodiment
@@ -20,4 +20,13 @@ if "human" not in ROBOTS:
 for _task in HUMAN_TASKS:
     add_embodiment(_task, "human")
 
-__all__ = ["HUMAN_TASKS", "BoundHuman", "EstimatorConfig", "HumanRobot", "PoseEstimator", "PoseQuality"]
+__all__ = [
+    "HUMAN_TASKS",
+    "BoundHuman",
+    "EstimatorConfig",
+    "HumanRobot",
+    "PoseEstimator",
+    "PoseQuality",
+    "active_config",
+    "configure",
+]

@@ -55,6 +55,24 @@ class EstimatorConfig:
             raise ValueError(f"unreliable and missing fractions must be >= 0 with sum <= 1, got {fractions}")
 
 
+_ACTIVE: list[EstimatorConfig] = [EstimatorConfig()]
+
+
+def configure(config: EstimatorConfig) -> EstimatorConfig:
+    """Use ``config`` for every human episode reset from now on and return the previous config.
+
+    Process-wide on purpose: the env builds the hand from the one registered ``human`` robot, so this is
+    how a generator run (``--unreliable-fraction``, ``--missing-fraction``) reaches it.
+    """
+    previous = _ACTIVE[0]
+    _ACTIVE[0] = config
+    return previous
+
+
+def active_config() -> EstimatorConfig:
+    return _ACTIVE[0]
+
+
 def draw_quality(config: EstimatorConfig, rng: np.random.Generator) -> PoseQuality:
     u = rng.random()
     if u < config.missing_fraction:

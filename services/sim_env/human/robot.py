@@ -24,14 +24,20 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import MappingProxyType
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from services.sim_env.human.estimator import EstimatorConfig, PoseEstimator, PoseQuality, draw_quality
+from services.sim_env.human.estimator import (
+    EstimatorConfig,
+    PoseEstimator,
+    PoseQuality,
+    active_config,
+    draw_quality,
+)
 from services.sim_env.human.hand import (
     CLOSED_TIPS,
     GRASP_POINT,
@@ -77,7 +83,8 @@ class HumanRobot:
     """Registry entry of the ``human`` embodiment (see `services.sim_env.robots.RobotSpec`)."""
 
     name: str = "human"
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    estimator: EstimatorConfig | None = None
+    """Pose-recovery simulation; None = the process-wide `estimator.configure` setting."""
     control_dt: float = 0.1
     """Seconds per control step that time the head motion (`TandemEnv`'s default control period)."""
 
@@ -152,7 +159,7 @@ class BoundHuman:
         ]
         self.motion = HeadMotion()
         self.quality: PoseQuality = "good"
-        self._estimator = PoseEstimator(robot.estimator, "good", np.random.default_rng(0))
+        self._estimator = PoseEstimator(EstimatorConfig(), "good", np.random.default_rng(0))
         self.t = 0
         self.wrist_world = np.eye(4)
         self.tips = OPEN_TIPS.copy()
@@ -167,8 +174,9 @@ class BoundHuman:
         # noise) is seeded from the episode's drawn offsets, which are a function of the episode seed.
         rng = np.random.default_rng(zlib.crc32(np.asarray(joint_offsets, dtype=np.float64).tobytes()))
         self.motion = HeadMotion.sample(rng)
-        self.quality = draw_quality(self.robot.estimator, rng)
-        self._estimator = PoseEstimator(self.robot.estimator, self.quality, rng)
+        config = self.robot.estimator or active_config()
+        self.quality = draw_quality(config, rng)
+        self._estimator = PoseEstimator(config, self.quality, rng)
         self.t = 0
         self._closure_cmd = 0.0
         self._attached = None
