@@ -1,0 +1,247 @@
+"""Configs of every VLWA component: frozen dataclasses, one per component, JSON round-trippable.
+
+Defaults are sized for the 2-core CPU this project trains on (width 128, 2-3 layers, 16 tokens per
+64x64 view). `to_dict` / `from_dict` give the JSON form stored in checkpoint manifests; `from_dict`
+rejects unknown or missing fields by name so an old manifest fails loudly instead of loading a
+silently different model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+ActionSpaceName = Literal["canonical", "padded"]
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    """Per-view conv stem -> a grid x grid token map per view (views never mix inside the stem)."""
+
+    image_size: int = 64
+    channels: tuple[int, ...] = (32, 64, 128)
+    """Widths of the stride-2 3x3 convolutions; 64 px -> 8 px with three of them."""
+    grid: int = 4
+    """Tokens per side per view (average pooling of the last conv map)."""
+    dim: int = 128
+
+    @property
+    def tokens_per_view(self) -> int:
+        return self.grid * self.grid
+
+    def __post_init__(self) -> None:
+        final = self.image_size // 2 ** len(self.channels)
+        if final < self.grid or final % self.grid:
+            raise ValueError(
+                f"vision: {self.image_size}px with {len(self.channels)} stride-2 convs "
+                f"gives {final}px, not a multiple of grid {self.grid}"
+            )
+
+
+@dataclass(frozen=True)
+class TextConfig:
+    vocab_size: int = 512
+    max_len: int = 20
+    """Instruction/question tokens kept (longer inputs are truncated, see `TextTokenizer`)."""
+    dim: int = 128
+    layers: int = 1
+    heads: int = 4
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """A small causal decoder that cross-attends to the VLM's tokens (VQA answers, FAST actions)."""
+
+    vocab_size: int = 512
+    max_len: int = 64
+    dim: int = 128
+    layers: int = 1
+    heads: int = 4
+
+
+@dataclass(frozen=True)
+class VLMConfig:
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    text: TextConfig = field(default_factory=TextConfig)
+    dim: int = 128
+    layers: int = 2
+    heads: int = 4
+    mlp_ratio: int = 4
+    vqa: DecoderConfig = field(default_factory=lambda: DecoderConfig(max_len=8, layers=1))
+    fast: DecoderConfig = field(default_factory=lambda: DecoderConfig(max_len=64, layers=2))
+
+    @property
+    def num_tokens(self) -> int:
+        """L_V: visual tokens of the three views plus the text positions."""
+        return 3 * self.vision.tokens_per_view + self.text.max_len
+
+
+@dataclass(frozen=True)
+class FrameAEConfig:
+    """Per-view autoencoder: 64x64x3 -> latent_grid^2 x latent_channels (the LAC-WM's future targets)."""
+
+    image_size: int = 64
+    channels: tuple[int, ...] = (32, 64, 64, 64)
+    latent_channels: int = 8
+    l1_weight: float = 1.0
+    ssim_weight: float = 0.5
+
+    @property
+    def latent_grid(self) -> int:
+        return self.image_size // 2 ** len(self.channels)
+
+
+@dataclass(frozen=True)
+class LAMConfig:
+    """Latent action model over composite (S, 3S) observation pairs. Loss weights documented in `lam.py`."""
+
+    image_size: int = 64
+    enc_channels: tuple[int, ...] = (32, 64, 128, 128)
+    dec_channels: tuple[int, ...] = (32, 64, 128)
+    z_dim: int = 16
+    z_map_channels: int = 16
+    beta: float = 1e-3
+    l1_weight: float = 1.0
+    ssim_weight: float = 0.5
+    motion_weight: float = 2.0
+    depth_weight: float = 0.5
+    motion_threshold: float = 0.04
+    """A pixel counts as moving when any channel changes by more than this (images in [0, 1])."""
+    depth_scale: float = 2.0
+    """Depth in metres is divided by this (and clipped to [0, 1]) before the L1 depth term."""
+
+
+@dataclass(frozen=True)
+class WMConfig:
+    """LAC-WM: block-causal transformer over [text | frame 0 | future 1..K] tokens."""
+
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    text: TextConfig = field(default_factory=TextConfig)
+    dim: int = 128
+    layers: int = 3
+    heads: int = 4
+    mlp_ratio: int = 4
+    horizon: int = 4
+    """H_v = K: future frames predicted (the latent-action chunk has the same length)."""
+    latent_grid: int = 4
+    latent_channels: int = 8
+    """Frame-AE latent of one view: latent_grid^2 x latent_channels (must match the frame AE)."""
+    future_patch: int = 2
+    """Future tokens cover future_patch^2 latent cells of one view (fewer tokens, same information)."""
+    z_dim: int = 16
+    latent_conditioning: bool = True
+    """False gives the paper's "standard WM" ablation: same network, never conditioned on latent actions."""
+    p_drop: float = 0.3
+    lambda_temporal: float = 1.0
+
+    @property
+    def future_tokens_per_frame(self) -> int:
+        return 3 * (self.latent_grid // self.future_patch) ** 2
+
+    @property
+    def future_token_dim(self) -> int:
+        return self.future_patch**2 * self.latent_channels
+
+    @property
+    def num_feature_tokens(self) -> int:
+        """L_W: the first-frame tokens that make up D_t."""
+        return 3 * self.vision.tokens_per_view
+
+    def __post_init__(self) -> None:
+        if self.latent_grid % self.future_patch:
+            raise ValueError(f"wm: latent_grid {self.latent_grid} not divisible by future_patch {self.future_patch}")
+        if not 0.0 <= self.p_drop <= 1.0:
+            raise ValueError(f"wm: p_drop must be in [0, 1], got {self.p_drop}")
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    dim: int = 128
+    layers: int = 3
+    heads: int = 4
+    mlp_ratio: int = 4
+    horizon: int = 16
+    """H: actions per chunk."""
+    action_dim: int = 130
+    flow_steps: int = 10
+
+
+@dataclass(frozen=True)
+class FASTConfig:
+    """FAST action tokenizer: per-dimension DCT over the chunk, scaled rounding, BPE (see `fast.py`)."""
+
+    horizon: int = 16
+    scale: float = 10.0
+    clip: float = 1.5
+    """Normalised actions are clipped to [-clip, clip] before the DCT (quantile normalisation maps the
+    1st-99th percentile to [-1, 1], so a few values lie outside)."""
+    vocab_size: int = 512
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    vlm: VLMConfig = field(default_factory=VLMConfig)
+    wm: WMConfig | None = field(default_factory=WMConfig)
+    """None gives the "no world model" ablation (C_t = U_t)."""
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    fast: FASTConfig = field(default_factory=FASTConfig)
+    action_space: ActionSpaceName = "canonical"
+    """"padded" is the "no explicit alignment" ablation (`Embodiment.to_padded`, absolute ee poses)."""
+    lambda_fm: float = 1.0
+    lambda_fast: float = 0.1
+    lambda_vqa: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.fast.horizon != self.expert.horizon:
+            raise ValueError(f"policy: fast.horizon {self.fast.horizon} != expert.horizon {self.expert.horizon}")
+        if self.vlm.fast.vocab_size < self.fast.vocab_size:
+            raise ValueError("policy: vlm.fast.vocab_size must hold the FAST tokenizer's vocabulary")
+        if self.wm is not None and self.wm.vision.image_size != self.vlm.vision.image_size:
+            raise ValueError("policy: the VLM and the world model must see the same image size")
+
+
+C = TypeVar("C")
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A config dataclass -> plain JSON-able dict (tuples become lists)."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[C], data: dict[str, Any]) -> C:
+    """Inverse of `to_dict`; unknown or missing fields raise ValueError naming them."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__}: expected an object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown, missing = set(data) - names, names - set(data)
+    if unknown or missing:
+        raise ValueError(f"{cls.__name__}: unknown fields {sorted(unknown)}, missing fields {sorted(missing)}")
+    kwargs = {name: _convert(hints[name], data[name], f"{cls.__name__}.{name}") for name in names}
+    return cls(**kwargs)
+
+
+def _convert(hint: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(args[0], value, where)
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value)  # type: ignore[arg-type]
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{where}: expected a list, got {value!r}")
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        return tuple(_convert(item, v, where) for v in value)
+    if origin is Literal and value not in typing.get_args(hint):
+        raise ValueError(f"{where}: {value!r} is not one of {typing.get_args(hint)}")
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if hint in (int, float, bool, str) and not isinstance(value, hint):
+        raise ValueError(f"{where}: expected {hint.__name__}, got {value!r}")
+    return value

@@ -1,0 +1,104 @@
+"""Flow-matching action expert (paper Eq. action_expert): v = F(X_tau, tau, s_t, C_t).
+
+Tokens: one per chunk step, W_x x_tau_i + q_i (learnable action query of step i) + time embedding.
+Context: C_t = [U_t W_u ; D_t W_d ; state token], each with a source embedding; the proprio state
+(normalised canonical vector and its mask, which also tells the expert the embodiment) is one more
+context token. Every block's attention reads the keys and values of the context in front of the
+action tokens' own. The context does not depend on x_tau or tau, so `context` computes its keys and
+values once and `sample` reuses them for every Euler step: a step costs the H action tokens only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from shared.canonical import CANONICAL_DIM
+from shared.vlwa.config import ExpertConfig
+from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity
+from shared.vlwa.layers import KV, Block, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask
+
+
+@dataclass(frozen=True)
+class ExpertContext:
+    """Per-block keys/values of C_t and the action tokens' additive attention mask (B, 1, H, L_C + H)."""
+
+    kv: tuple[KV, ...]
+    mask: Tensor
+
+
+class ActionExpert(nn.Module):
+    def __init__(self, config: ExpertConfig, vlm_dim: int, wm_dim: int | None) -> None:
+        super().__init__()
+        self.config = config
+        d = config.dim
+        self.u_proj = nn.Linear(vlm_dim, d)
+        self.d_proj = nn.Linear(wm_dim, d) if wm_dim is not None else None
+        self.source_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # U_t, D_t, state
+        self.state_in = nn.Linear(2 * CANONICAL_DIM, d)
+        self.action_in = nn.Linear(config.action_dim, d)
+        self.queries = nn.Parameter(torch.randn(config.horizon, d) * 0.02)
+        self.time = TimeEmbedding(d)
+        self.context_kv = nn.ModuleList(PrefixKV(d, config.heads) for _ in range(config.layers))
+        self.blocks = nn.ModuleList(Block(d, config.heads, config.mlp_ratio) for _ in range(config.layers))
+        self.out_norm = nn.LayerNorm(d)
+        self.out = nn.Linear(d, config.action_dim)
+
+    def context(
+        self,
+        U: Tensor,
+        U_valid: Tensor,
+        *,
+        state: Tensor,
+        state_mask: Tensor,
+        D: Tensor | None = None,
+        D_valid: Tensor | None = None,
+    ) -> ExpertContext:
+        """Keys/values of C_t = [U_t ; D_t ; state] for every block (computed once per chunk).
+
+        U (B, L_V, d_V) and D (B, L_W, d_W) with their validity; state (B, 130) normalised, its mask.
+        """
+        parts = [self.u_proj(U) + self.source_emb[0]]
+        valid = [U_valid]
+        if self.d_proj is not None:
+            if D is None or D_valid is None:
+                raise ValueError("expert: this expert was built with a world model; D_t is required")
+            parts.append(self.d_proj(D) + self.source_emb[1])
+            valid.append(D_valid)
+        parts.append((self.state_in(torch.cat([state * state_mask, state_mask], -1)) + self.source_emb[2])[:, None])
+        valid.append(torch.ones_like(U_valid[:, :1]))
+        ctx, ctx_valid = compact(torch.cat(parts, 1), torch.cat(valid, 1))
+        B, H = ctx.shape[0], self.config.horizon
+        mask = torch.cat([key_mask(ctx_valid).expand(B, 1, H, -1), ctx_valid.new_ones(B, 1, H, H)], dim=-1)
+        return ExpertContext(tuple(kv(ctx) for kv in self.context_kv), additive_mask(mask, ctx.dtype))
+
+    def _velocity(self, ctx: ExpertContext, x: Tensor, t_emb: Tensor) -> Tensor:
+        h = self.action_in(x) + self.queries + t_emb[:, None]
+        for kv, block in zip(ctx.kv, self.blocks, strict=True):
+            h = block(h, ctx.mask, kv)
+        return self.out(self.out_norm(h))
+
+    def velocity(self, ctx: ExpertContext, x_tau: Tensor, tau: Tensor) -> Tensor:
+        """x_tau (B, H, 130), tau (B,) -> predicted velocity (B, H, 130)."""
+        return self._velocity(ctx, x_tau, self.time(tau))
+
+    def sample(self, ctx: ExpertContext, noise: Tensor, steps: int | None = None) -> Tensor:
+        """Euler integration from `noise` (B, H, 130) at tau = 0 to the chunk at tau = 1, reusing ctx."""
+        n = steps or self.config.flow_steps
+        taus = torch.arange(n, dtype=noise.dtype, device=noise.device) / n
+        t_emb = self.time(taus)  # every step's time embedding in one call
+        x = noise
+        for k in range(n):
+            x = x + self._velocity(ctx, x, t_emb[k].expand(x.shape[0], -1)) / n
+        return x
+
+    def loss(
+        self, ctx: ExpertContext, actions: Tensor, mask: Tensor, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """Masked flow matching (paper Eq. masked_flow_matching) on normalised chunks (B, H, 130)."""
+        eps = torch.randn(actions.shape, generator=generator, device=actions.device)
+        tau = sample_tau(actions.shape[0], generator, actions.device)
+        v_hat = self.velocity(ctx, interpolate(eps, actions, tau), tau)
+        return masked_fm_loss(v_hat, target_velocity(eps, actions), mask)

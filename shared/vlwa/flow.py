@@ -1,0 +1,76 @@
+"""Flow matching: the linear path, the paper's losses, and Euler integration (pure functions).
+
+Path (paper Eq. flow_matching_path): x_tau = (1 - tau) eps + tau y, target velocity v* = y - eps,
+tau ~ U(0, 1); tau = 0 is noise and tau = 1 is data, so sampling integrates from 0 to 1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+
+def sample_tau(batch: int, generator: torch.Generator | None = None, device: torch.device | None = None) -> Tensor:
+    """(batch,) flow times ~ U(0, 1)."""
+    return torch.rand(batch, generator=generator, device=device)
+
+
+def interpolate(eps: Tensor, y: Tensor, tau: Tensor) -> Tensor:
+    """x_tau = (1 - tau) eps + tau y, with tau (B,) broadcast over the trailing dims."""
+    t = tau.view(-1, *([1] * (y.dim() - 1)))
+    return (1.0 - t) * eps + t * y
+
+
+def target_velocity(eps: Tensor, y: Tensor) -> Tensor:
+    return y - eps
+
+
+def masked_fm_loss(v_hat: Tensor, v_star: Tensor, mask: Tensor) -> Tensor:
+    """Paper Eq. masked_flow_matching: mean over samples of ||M (v_hat - v*)||^2 / ||M||_1.
+
+    v_hat, v_star, mask: (B, H, D); mask is the 0/1 validity of each action dimension. A sample whose
+    mask is all zero contributes 0 (its denominator is clamped to 1).
+    """
+    sq = (mask * (v_hat - v_star)).square().flatten(1).sum(1)
+    return (sq / mask.flatten(1).sum(1).clamp_min(1.0)).mean()
+
+
+def temporal_difference(v: Tensor, time_dim: int = 1) -> Tensor:
+    """Delta v_i = v_{i+1} - v_i between adjacent positions along the time axis."""
+    n = v.shape[time_dim]
+    return v.narrow(time_dim, 1, n - 1) - v.narrow(time_dim, 0, n - 1)
+
+
+def video_fm_loss(
+    v_hat: Tensor, v_star: Tensor, lambda_temporal: float, valid: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """LAC-WM objective (paper Eq. implicit_lacwm_objective): velocity term and temporal-difference term.
+
+    v_hat, v_star: (B, K, N, c) velocities of K future frames, N tokens each, c channels. The
+    differences are taken along K, the time axis. valid: optional (B, N) tokens that count (tokens of
+    absent views do not). Both terms are means over the counted elements (the paper's sums up to a
+    constant). Returns (velocity term, temporal term); the loss is ``fm + lambda_temporal * td``.
+    """
+    if v_hat.shape != v_star.shape or v_hat.dim() != 4:
+        raise ValueError(f"video_fm_loss: expected two (B, K, N, c) tensors, got {v_hat.shape}, {v_star.shape}")
+    w = torch.ones_like(v_hat[:, :1, :, :1]) if valid is None else valid[:, None, :, None].to(v_hat.dtype)
+    fm = (w * (v_hat - v_star).square()).sum() / (w.sum() * v_hat.shape[1] * v_hat.shape[3]).clamp_min(1.0)
+    if v_hat.shape[1] < 2 or lambda_temporal == 0.0:
+        return fm, v_hat.new_zeros(())
+    d = temporal_difference(v_hat, 1) - temporal_difference(v_star, 1)
+    td = (w * d.square()).sum() / (w.sum() * d.shape[1] * d.shape[3]).clamp_min(1.0)
+    return fm, td
+
+
+def euler_integrate(velocity: Callable[[Tensor, Tensor], Tensor], x0: Tensor, steps: int) -> Tensor:
+    """Integrate dx/dtau = velocity(x, tau) from tau = 0 (noise x0) to tau = 1 with `steps` Euler steps."""
+    if steps < 1:
+        raise ValueError(f"euler_integrate: steps must be >= 1, got {steps}")
+    x = x0
+    dt = 1.0 / steps
+    for k in range(steps):
+        tau = torch.full((x.shape[0],), k * dt, dtype=x.dtype, device=x.device)
+        x = x + dt * velocity(x, tau)
+    return x

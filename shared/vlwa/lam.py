@@ -1,0 +1,168 @@
+"""Latent action model (paper Sec. "Implicit Alignment via Latent Actions", Eq. implicit_lam_objective).
+
+- Inverse-dynamics encoder q(z | o_t, o_t+1): a conv net over the composite pair (channels o_t,
+  o_t+1 and their difference) -> mean and log-variance of a continuous z (Gaussian bottleneck, KL to
+  N(0, I) weighted by beta).
+- Forward decoder T(o_t, z) -> o_t+1 and next depth: a U-Net over o_t with skip connections that
+  predicts the *change* (o_t+1 = o_t + delta), so static content is free and z only has to carry the
+  transition; z enters at the bottleneck as FiLM plus a learned spatial map.
+
+Loss = sum_r lambda_r l_r + beta KL, per view and averaged over present views. Default weights
+(`LAMConfig`): L1 1.0 (pixels), SSIM 0.5 (1 - SSIM, the structural stand-in for LPIPS), motion 2.0
+(L1 on the pixels that moved, the stand-in for optical flow: without it the loss is dominated by
+the static background), depth 0.5 (L1 on next depth / depth_scale, the geometric term), beta 1e-3.
+
+After training the encoder is frozen and `encode_mean` labels transitions; the decoder is not used
+again. Observations are composites (B, S, 3S, 3) uint8 as `shared.views.composite` builds them.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import torch
+import torch.nn.functional as nnf
+from torch import Tensor, nn
+
+from shared.vlwa.config import LAMConfig
+from shared.vlwa.image_losses import (
+    composite_to_views,
+    depth_l1,
+    gaussian_kl,
+    l1,
+    masked_view_mean,
+    motion_l1,
+    ssim,
+    to_unit,
+)
+
+
+def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.GELU())
+
+
+class LAMEncoder(nn.Module):
+    def __init__(self, config: LAMConfig) -> None:
+        super().__init__()
+        chans = (9, *config.enc_channels)
+        self.convs = nn.Sequential(*(_conv(a, b, 2) for a, b in itertools.pairwise(chans)))
+        down = 2 ** len(config.enc_channels)
+        flat = config.enc_channels[-1] * (config.image_size // down) * (3 * config.image_size // down)
+        self.head = nn.Linear(flat, 2 * config.z_dim)
+
+    def forward(self, x_t: Tensor, x_t1: Tensor) -> tuple[Tensor, Tensor]:
+        h = self.convs(torch.cat([x_t, x_t1, x_t1 - x_t], dim=1))
+        mu, logvar = self.head(h.flatten(1)).chunk(2, dim=-1)
+        # Bounded log-variance keeps exp() finite early in training.
+        return mu, logvar.clamp(-10.0, 5.0)
+
+
+class LAMDecoder(nn.Module):
+    def __init__(self, config: LAMConfig) -> None:
+        super().__init__()
+        c0, c1, c2 = config.dec_channels
+        self.down = nn.ModuleList([_conv(3, c0, 2), _conv(c0, c1, 2), _conv(c1, c2, 2)])
+        self.h, self.w = config.image_size // 8, 3 * config.image_size // 8
+        self.zc = config.z_map_channels
+        self.z_map = nn.Linear(config.z_dim, self.zc * self.h * self.w)
+        self.film = nn.Linear(config.z_dim, 2 * c2)
+        self.mid = _conv(c2 + self.zc, c2)
+        self.up = nn.ModuleList([_conv(c2 + c1, c1), _conv(c1 + c0, c0), _conv(c0 + 3, c0)])
+        self.out = nn.Conv2d(c0, 4, 1)
+
+    def forward(self, x_t: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
+        e1 = self.down[0](x_t)
+        e2 = self.down[1](e1)
+        e3 = self.down[2](e2)
+        gamma, beta = self.film(z)[:, :, None, None].chunk(2, dim=1)
+        h = e3 * (1.0 + gamma) + beta
+        h = self.mid(torch.cat([h, self.z_map(z).view(-1, self.zc, self.h, self.w)], dim=1))
+        for skip, conv in zip((e2, e1, x_t), self.up, strict=True):
+            h = conv(torch.cat([nnf.interpolate(h, size=skip.shape[-2:], mode="nearest"), skip], dim=1))
+        out = self.out(h)
+        return x_t + out[:, :3], torch.sigmoid(out[:, 3:])
+
+
+class LatentActionModel(nn.Module):
+    def __init__(self, config: LAMConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder = LAMEncoder(config)
+        self.decoder = LAMDecoder(config)
+
+    def posterior(self, o_t: Tensor, o_t1: Tensor) -> tuple[Tensor, Tensor]:
+        """uint8 composites (B, S, 3S, 3) -> posterior mean and log-variance, each (B, z_dim)."""
+        return self.encoder(to_unit(o_t), to_unit(o_t1))
+
+    @torch.no_grad()
+    def encode_mean(self, o_t: Tensor, o_t1: Tensor) -> Tensor:
+        """The deterministic offline label z_bar = E_q[z | o_t, o_t+1] (B, z_dim)."""
+        return self.posterior(o_t, o_t1)[0]
+
+    def decode(self, o_t: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
+        """o_t uint8 composite + z -> predicted o_t+1 (B, 3, S, 3S) in ~[0, 1] and depth / depth_scale."""
+        return self.decoder(to_unit(o_t), z)
+
+    def loss(
+        self,
+        o_t: Tensor,
+        o_t1: Tensor,
+        present: Tensor,
+        depth_t1: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Eq. implicit_lam_objective on a batch.
+
+        Args:
+            o_t, o_t1: (B, S, 3S, 3) uint8 composites.
+            present: (B, 3) views present in both frames (absent views do not count).
+            depth_t1: optional (B, S, 3S) depth of o_t+1 in metres (0 = no depth); None skips the term.
+        """
+        cfg = self.config
+        mu, logvar = self.posterior(o_t, o_t1)
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device)
+        z = mu + eps * (0.5 * logvar).exp()
+        rgb, depth = self.decode(o_t, z)
+        pred = composite_to_views(rgb)
+        target = composite_to_views(to_unit(o_t1))
+        prev = composite_to_views(to_unit(o_t))
+        terms = {
+            "l1": masked_view_mean(l1(pred, target), present),
+            "ssim": masked_view_mean(1.0 - ssim(pred, target), present),
+            "motion": masked_view_mean(motion_l1(pred, target, prev, cfg.motion_threshold), present),
+            "kl": gaussian_kl(mu, logvar).mean(),
+        }
+        total = (
+            cfg.l1_weight * terms["l1"]
+            + cfg.ssim_weight * terms["ssim"]
+            + cfg.motion_weight * terms["motion"]
+            + cfg.beta * terms["kl"]
+        )
+        if depth_t1 is not None:
+            d_target = (depth_t1 / cfg.depth_scale).clamp(0.0, 1.0)[:, None]
+            terms["depth"] = masked_view_mean(
+                depth_l1(composite_to_views(depth), composite_to_views(d_target)), present
+            )
+            total = total + cfg.depth_weight * terms["depth"]
+        return total, terms
+
+    @torch.no_grad()
+    def reconstruction_gap(self, o_t: Tensor, o_t1: Tensor, present: Tensor) -> dict[str, float]:
+        """Next-frame errors with the inferred latent (posterior mean) versus a zeroed and a shuffled one.
+
+        Shuffled = the latent of another transition in the batch (rolled by one), so B must be >= 2.
+        A latent that carries the action gives inferred << shuffled. Both plain L1 and the motion-
+        region L1 are reported (the second is where the difference lives).
+        """
+        if o_t.shape[0] < 2:
+            raise ValueError("reconstruction_gap needs a batch of at least 2 transitions")
+        mu, _ = self.posterior(o_t, o_t1)
+        target = composite_to_views(to_unit(o_t1))
+        prev = composite_to_views(to_unit(o_t))
+        out: dict[str, float] = {}
+        for name, z in (("inferred", mu), ("zeroed", torch.zeros_like(mu)), ("shuffled", mu.roll(1, 0))):
+            pred = composite_to_views(self.decode(o_t, z)[0].clamp(0.0, 1.0))
+            out[f"{name}_l1"] = float(masked_view_mean(l1(pred, target), present))
+            motion = motion_l1(pred, target, prev, self.config.motion_threshold)
+            out[f"{name}_motion_l1"] = float(masked_view_mean(motion, present))
+        return out

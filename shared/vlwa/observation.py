@@ -1,0 +1,122 @@
+"""Multi-view observation input: the `shared.views.composite` image plus a per-view presence mask.
+
+The composite (S, 3S, 3) uint8 holds head, left and right side by side (a missing view is a zero
+image). `VisionEncoder` cuts it back into the three views, runs one shared conv stem on the views
+that are present only, and returns a grid x grid token map per view. Tokens of absent views are zero
+and flagged invalid, so every attention that consumes them masks them out: an absent view's pixels
+cannot change any output.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as nnf
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from shared.views import VIEW_ORDER, composite, view_present
+from shared.vlwa.config import VisionConfig
+
+NUM_VIEWS = len(VIEW_ORDER)
+
+
+def observation_arrays(views: Mapping[str, NDArray | None], size: int) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+    """{view: image | None} -> composite (S, 3S, 3) uint8 and presence (3,) bool."""
+    return composite(views, size), view_present(views)
+
+
+def stack_observations(
+    composites: Sequence[NDArray[np.uint8]], present: Sequence[NDArray[np.bool_]], size: int
+) -> tuple[Tensor, Tensor]:
+    """Lists of composites and presence masks -> (B, S, 3S, 3) uint8 and (B, 3) bool tensors."""
+    images = np.stack([np.asarray(c) for c in composites])
+    if images.dtype != np.uint8 or images.shape[1:] != (size, NUM_VIEWS * size, 3):
+        raise ValueError(
+            f"observation: composites must be uint8 ({size}, {NUM_VIEWS * size}, 3), "
+            f"got {images.dtype} {images.shape[1:]}"
+        )
+    mask = np.stack([np.asarray(p, dtype=bool) for p in present])
+    if mask.shape[1:] != (NUM_VIEWS,):
+        raise ValueError(f"observation: presence masks must be ({NUM_VIEWS},), got {mask.shape[1:]}")
+    return torch.from_numpy(images), torch.from_numpy(mask)
+
+
+def split_views(images: Tensor) -> Tensor:
+    """(B, S, 3S, 3) uint8 composite -> (B, 3, 3, S, S) float in [-1, 1] (view, channel, row, column)."""
+    B, S, W, C = images.shape
+    if W != NUM_VIEWS * S or C != 3:
+        raise ValueError(f"observation: composite must be (B, S, {NUM_VIEWS}S, 3), got {tuple(images.shape)}")
+    x = images.view(B, S, NUM_VIEWS, S, C).permute(0, 2, 4, 1, 3)
+    return x.float() / 127.5 - 1.0
+
+
+class VisionEncoder(nn.Module):
+    """(B, S, 3S, 3) uint8 + (B, 3) presence -> tokens (B, 3*g*g, dim) and validity (B, 3*g*g)."""
+
+    def __init__(self, config: VisionConfig) -> None:
+        super().__init__()
+        self.config = config
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c in config.channels:
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GELU()]
+            c_in = c
+        self.stem = nn.Sequential(*layers)
+        self.proj = nn.Linear(c_in, config.dim)
+        # One learned embedding per (view, grid cell): tells the transformer which camera a token is from.
+        self.pos = nn.Parameter(torch.randn(NUM_VIEWS * config.tokens_per_view, config.dim) * 0.02)
+        self.norm = nn.LayerNorm(config.dim)
+
+    def forward(self, images: Tensor, present: Tensor) -> tuple[Tensor, Tensor]:
+        cfg = self.config
+        B = images.shape[0]
+        if images.shape[1] != cfg.image_size:
+            raise ValueError(f"vision: expected {cfg.image_size}px views, got {images.shape[1]}px")
+        views = split_views(images).reshape(B * NUM_VIEWS, 3, cfg.image_size, cfg.image_size)
+        keep = present.reshape(-1)
+        # Only present views go through the stem, so absent pixels never enter the computation.
+        feats = self.stem(views[keep])
+        feats = nnf.adaptive_avg_pool2d(feats, cfg.grid).flatten(2).transpose(1, 2)  # (n, g*g, C)
+        pos = self.pos.view(NUM_VIEWS, cfg.tokens_per_view, cfg.dim)[keep.nonzero()[:, 0] % NUM_VIEWS]
+        tokens = feats.new_zeros(B * NUM_VIEWS, cfg.tokens_per_view, cfg.dim)
+        tokens[keep] = self.norm(self.proj(feats) + pos)
+        valid = keep.view(B, NUM_VIEWS, 1).expand(B, NUM_VIEWS, cfg.tokens_per_view)
+        return tokens.view(B, NUM_VIEWS * cfg.tokens_per_view, cfg.dim), valid.reshape(B, -1)
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the model sees at time t: the composite, its view mask and the instruction tokens."""
+
+    images: Tensor  # (B, S, 3S, 3) uint8
+    present: Tensor  # (B, 3) bool
+    text_ids: Tensor  # (B, L) long, [BOS] first, [PAD] after the text
+    text_valid: Tensor  # (B, L) bool
+
+    def __len__(self) -> int:
+        return self.images.shape[0]
+
+    def __getitem__(self, index: Tensor | slice) -> Observation:
+        return Observation(self.images[index], self.present[index], self.text_ids[index], self.text_valid[index])
+
+    def truncate_text(self, length: int) -> Observation:
+        """At most `length` text positions (components may keep different text lengths)."""
+        if self.text_ids.shape[1] <= length:
+            return self
+        return Observation(self.images, self.present, self.text_ids[:, :length], self.text_valid[:, :length])
+
+    def trim_text(self) -> Observation:
+        """Drop trailing text positions that are padding in every row (they change no output)."""
+        n = int(self.text_valid.any(0).sum())
+        return Observation(self.images, self.present, self.text_ids[:, :n], self.text_valid[:, :n])
+
+    @staticmethod
+    def concat(items: Sequence[Observation]) -> Observation:
+        return Observation(*(torch.cat([getattr(o, f) for o in items]) for f in _OBS_FIELDS))
+
+
+_OBS_FIELDS = ("images", "present", "text_ids", "text_valid")

@@ -1,0 +1,362 @@
+"""`VLWAPolicy`: the VLWA model behind one API for inference, the edge, evaluation and the trainers.
+
+Everything between raw inputs and the network happens here and only here: the composite and view
+mask, tokenisation, the action representation (`ActionSpace`), and the per-embodiment quantile
+normalisation (in on states and targets, out on predicted chunks). Trainers hand over raw
+`TrainSample`s (`prepare`) and call `loss`; the inference service and the edge call `act_batch` /
+`act` / `embedding`.
+
+The LAC-WM inside is frozen (stage 1 trains it, stages 2-3 never update it); `trainable_parameters`
+returns the VLM and the action expert. `PolicyConfig.wm = None` is the "no world model" ablation
+and `PolicyConfig.action_space = "padded"` the "no explicit alignment" one.
+
+Checkpoints: a directory with weights.safetensors, manifest.json (config, normalisation, version,
+parent version, data summary) and the tokenizers as JSON (`save` / `load`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from shared.canonical import CANONICAL_DIM
+from shared.embodiments import EMBODIMENTS, get_embodiment
+from shared.vlwa.action_space import ActionSpace
+from shared.vlwa.checkpoint import load_weights, read_manifest, save_checkpoint
+from shared.vlwa.config import PolicyConfig, from_dict, to_dict
+from shared.vlwa.expert import ActionExpert
+from shared.vlwa.fast import FASTTokenizer
+from shared.vlwa.normalization import Normalizer
+from shared.vlwa.observation import Observation, observation_arrays, stack_observations
+from shared.vlwa.policy_io import ActRequest, ActResult, PolicyBatch, TrainSample
+from shared.vlwa.text import PAD_ID, SEED_CORPUS, TextTokenizer
+from shared.vlwa.vlm import VLM
+from shared.vlwa.wm import LACWM
+
+TEXT_TOKENIZER_FILE = "text_tokenizer.json"
+FAST_TOKENIZER_FILE = "fast_tokenizer.json"
+
+
+class PolicyModel(nn.Module):
+    """The networks: VLM, optional frozen LAC-WM, action expert."""
+
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.vlm = VLM(config.vlm)
+        self.wm = LACWM(config.wm) if config.wm is not None else None
+        self.expert = ActionExpert(config.expert, config.vlm.dim, config.wm.dim if config.wm else None)
+        if self.wm is not None:
+            self.wm.requires_grad_(False)
+
+    def train(self, mode: bool = True) -> PolicyModel:
+        super().train(mode)
+        if self.wm is not None:
+            self.wm.eval()  # frozen in stages 2-3
+        return self
+
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    version: str = "unversioned"
+    parent_version: str | None = None
+    data_summary: Mapping[str, Any] = field(default_factory=dict)
+
+
+class VLWAPolicy:
+    def __init__(
+        self,
+        config: PolicyConfig,
+        model: PolicyModel,
+        text_tokenizer: TextTokenizer,
+        normalizer: Normalizer,
+        *,
+        fast_tokenizer: FASTTokenizer | None = None,
+        info: PolicyInfo | None = None,
+    ) -> None:
+        limits = [("vlm.text", config.vlm.text.vocab_size), ("vlm.vqa", config.vlm.vqa.vocab_size)]
+        if config.wm is not None:
+            limits.append(("wm.text", config.wm.text.vocab_size))
+        for name, size in limits:
+            if text_tokenizer.vocab_size > size:
+                raise ValueError(f"policy: text tokenizer has {text_tokenizer.vocab_size} tokens > {name} {size}")
+        if fast_tokenizer is not None and fast_tokenizer.vocab_size > config.vlm.fast.vocab_size:
+            raise ValueError(
+                f"policy: FAST tokenizer has {fast_tokenizer.vocab_size} tokens "
+                f"> vlm.fast.vocab_size {config.vlm.fast.vocab_size}"
+            )
+        self.config = config
+        self.model = model.eval()
+        self.text_tokenizer = text_tokenizer
+        self.normalizer = normalizer
+        self.fast_tokenizer = fast_tokenizer
+        self.info = info or PolicyInfo()
+        self.action_space = ActionSpace(config.action_space)
+
+    # ----- construction -------------------------------------------------------------------------
+
+    @classmethod
+    def build(
+        cls,
+        config: PolicyConfig,
+        text_tokenizer: TextTokenizer,
+        normalizer: Normalizer,
+        *,
+        fast_tokenizer: FASTTokenizer | None = None,
+        wm: LACWM | None = None,
+        seed: int = 0,
+        info: PolicyInfo | None = None,
+    ) -> VLWAPolicy:
+        """Fresh VLM and expert (seeded); the LAC-WM's weights come from the trained `wm` when given."""
+        torch.manual_seed(seed)
+        model = PolicyModel(config)
+        if wm is not None:
+            if model.wm is None:
+                raise ValueError("policy: a world model was given but config.wm is None")
+            if wm.config != config.wm:
+                raise ValueError("policy: the world model's config differs from config.wm")
+            model.wm.load_state_dict(wm.state_dict())
+        return cls(config, model, text_tokenizer, normalizer, fast_tokenizer=fast_tokenizer, info=info)
+
+    @classmethod
+    def random_init(cls, config: PolicyConfig | None = None, seed: int = 0, version: str = "random-init") -> VLWAPolicy:
+        """An untrained policy of the full architecture (what inference serves until weights exist)."""
+        config = config or PolicyConfig()
+        tok = TextTokenizer.train(SEED_CORPUS, config.vlm.text.vocab_size)
+        return cls.build(config, tok, Normalizer.identity(EMBODIMENTS), seed=seed, info=PolicyInfo(version))
+
+    # ----- inputs (the one place that normalises) ----------------------------------------------
+
+    def _states(self, embodiments: Sequence[str], states: Sequence[NDArray]) -> tuple[Tensor, Tensor]:
+        vecs, masks = [], []
+        for name, s in zip(embodiments, states, strict=True):
+            vec, mask = self.action_space.state(get_embodiment(name), s)
+            vecs.append(self.normalizer.normalize_state(name, vec, mask))
+            masks.append(mask)
+        return torch.from_numpy(np.stack(vecs)), torch.from_numpy(np.stack(masks))
+
+    def _observation(
+        self, composites: Sequence[NDArray], present: Sequence[NDArray], texts: Sequence[str]
+    ) -> Observation:
+        images, pres = stack_observations(composites, present, self.config.vlm.vision.image_size)
+        ids, valid = self.text_tokenizer.batch(texts, self.config.vlm.text.max_len)
+        return Observation(images, pres, ids, valid)
+
+    def _views(self, requests: Sequence[ActRequest]) -> Observation:
+        obs = [observation_arrays(r.views, self.config.vlm.vision.image_size) for r in requests]
+        # Trimmed text: padding costs work but changes nothing (training batches keep the fixed length).
+        texts = [r.instruction for r in requests]
+        return self._observation([o[0] for o in obs], [o[1] for o in obs], texts).trim_text()
+
+    def _wm_features(self, obs: Observation) -> tuple[Tensor | None, Tensor | None]:
+        """D_t from the frozen LAC-WM, or (None, None) without a world model."""
+        wm = self.model.wm
+        if wm is None:
+            return None, None
+        with torch.no_grad():
+            return wm.features(obs.truncate_text(wm.config.text.max_len))
+
+    @staticmethod
+    def _pool(U: Tensor, valid: Tensor) -> Tensor:
+        w = valid.to(U.dtype)[..., None]
+        return (U * w).sum(1) / w.sum(1).clamp_min(1.0)
+
+    # ----- inference ----------------------------------------------------------------------------
+
+    @torch.inference_mode()
+    def act_batch(
+        self, requests: Sequence[ActRequest], *, generator: torch.Generator | None = None, steps: int | None = None
+    ) -> list[ActResult]:
+        """One chunk per request (embodiments may differ). Noise is drawn per request, in order, from
+        `generator`, so act_batch([a, b]) matches act(a) then act(b) with the same generator."""
+        if not requests:
+            return []
+        obs = self._views(requests)
+        state, state_mask = self._states([r.embodiment for r in requests], [r.state for r in requests])
+        U, U_valid = self.model.vlm(obs)
+        D, D_valid = self._wm_features(obs)
+        ctx = self.model.expert.context(U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid)
+        H = self.config.expert.horizon
+        noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests])
+        chunks = self.model.expert.sample(ctx, noise, steps).numpy()
+        embeddings = self._pool(U, U_valid).numpy()
+        results = []
+        for i, r in enumerate(requests):
+            emb = get_embodiment(r.embodiment)
+            mask = self.action_space.mask(emb)
+            canonical = self.normalizer.denormalize_action(r.embodiment, chunks[i]) * mask
+            native = self.action_space.native(emb, canonical, r.state)
+            results.append(ActResult(native, canonical, mask, embeddings[i].copy(), self.info.version))
+        return results
+
+    def act(
+        self,
+        views: Mapping[str, NDArray | None],
+        instruction: str,
+        state: NDArray,
+        embodiment: str,
+        *,
+        generator: torch.Generator | None = None,
+        steps: int | None = None,
+    ) -> ActResult:
+        return self.act_batch([ActRequest(views, instruction, state, embodiment)], generator=generator, steps=steps)[0]
+
+    @torch.inference_mode()
+    def embedding(
+        self, views: Mapping[str, NDArray | None], instruction: str, state: NDArray, embodiment: str
+    ) -> NDArray[np.float32]:
+        """(d,) visual/semantic embedding for the edge's residual policy: the mean of the valid U_t tokens.
+
+        It depends on the views and the instruction; `state` and `embodiment` are checked (so a bad
+        request fails here as it would in `act`) but the residual policy takes the state separately.
+        """
+        self.action_space.state(get_embodiment(embodiment), state)
+        U, U_valid = self.model.vlm(self._views([ActRequest(views, instruction, state, embodiment)]))
+        return self._pool(U, U_valid)[0].numpy()
+
+    # ----- training -----------------------------------------------------------------------------
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [*self.model.vlm.parameters(), *self.model.expert.parameters()]
+
+    def prepare(self, samples: Sequence[TrainSample]) -> PolicyBatch:
+        """Raw samples -> normalised tensors (do it once per dataset and index the batch per step)."""
+        H = self.config.expert.horizon
+        obs = self._observation([s.composite for s in samples], [s.present for s in samples], [s.text for s in samples])
+        state, state_mask = self._states([s.embodiment for s in samples], [s.state for s in samples])
+        B = len(samples)
+        action = np.zeros((B, H, CANONICAL_DIM), np.float32)
+        action_mask = np.zeros_like(action)
+        has_action = np.zeros(B, bool)
+        has_fast = np.zeros(B, bool)
+        fast_len = self.config.vlm.fast.max_len
+        fast_ids = np.full((B, fast_len), PAD_ID, np.int64)
+        for i, s in enumerate(samples):
+            if s.action is None:
+                continue
+            if (
+                s.action_mask is None
+                or np.shape(s.action) != (H, CANONICAL_DIM)
+                or np.shape(s.action_mask) != (H, CANONICAL_DIM)
+            ):
+                raise ValueError(f"sample {i}: action and action_mask must both be ({H}, {CANONICAL_DIM})")
+            action[i] = self.normalizer.normalize_action(s.embodiment, np.nan_to_num(s.action), s.action_mask)
+            action_mask[i] = s.action_mask
+            has_action[i] = True
+            static = self.action_space.mask(get_embodiment(s.embodiment)).astype(bool)
+            # FAST supervises whole chunks only: a chunk with unmeasured steps would teach zeros.
+            if self.fast_tokenizer is not None and (action_mask[i][:, static] == 1).all():
+                seq = self.fast_tokenizer.encode(action[i][:, static])[:fast_len]
+                fast_ids[i, : len(seq)] = seq
+                has_fast[i] = True
+        ans_len = self.config.vlm.vqa.max_len
+        has_vqa = np.array([s.answer is not None for s in samples])
+        answer_ids, answer_valid = self.text_tokenizer.answer_batch([s.answer or "" for s in samples], ans_len)
+        fast_t = torch.from_numpy(fast_ids)
+        return PolicyBatch(
+            obs=obs,
+            state=state,
+            state_mask=state_mask,
+            action=torch.from_numpy(action),
+            action_mask=torch.from_numpy(action_mask),
+            has_action=torch.from_numpy(has_action),
+            fast_ids=fast_t,
+            fast_valid=fast_t != PAD_ID,
+            has_fast=torch.from_numpy(has_fast),
+            answer_ids=answer_ids,
+            answer_valid=answer_valid & torch.from_numpy(has_vqa)[:, None],
+            has_vqa=torch.from_numpy(has_vqa),
+        )
+
+    @torch.no_grad()
+    def precompute_wm_features(self, batch: PolicyBatch, chunk: int = 256) -> PolicyBatch:
+        """The frozen D_t of every sample, computed once (stages 2-3 then never run the LAC-WM)."""
+        wm = self.model.wm
+        if wm is None:
+            return batch
+        feats, valids = [], []
+        for start in range(0, len(batch), chunk):
+            f, v = self._wm_features(batch.obs[start : start + chunk])
+            feats.append(f)
+            valids.append(v)
+        return dataclasses.replace(batch, wm_features=torch.cat(feats), wm_valid=torch.cat(valids))
+
+    def loss(self, batch: PolicyBatch, generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+        """Stage-2/3 objective: l_FM L_FM + l_FAST L_FAST + l_VQA L_VQA, each on the samples that have it."""
+        cfg = self.config
+        vlm = self.model.vlm
+        total = torch.zeros(())
+        terms: dict[str, float] = {}
+        U, U_valid = vlm(batch.obs)
+        if bool(batch.has_action.any()):
+            rows = batch.has_action.nonzero()[:, 0]
+            sub = batch[rows]
+            if sub.wm_features is not None:
+                D, D_valid = sub.wm_features, sub.wm_valid
+            else:
+                D, D_valid = self._wm_features(sub.obs)
+            ctx = self.model.expert.context(
+                U[rows], U_valid[rows], state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid
+            )
+            fm = self.model.expert.loss(ctx, sub.action, sub.action_mask, generator)
+            total = total + cfg.lambda_fm * fm
+            terms["fm"] = fm.item()
+        if bool(batch.has_fast.any()):
+            rows = batch.has_fast.nonzero()[:, 0]
+            memory, memory_valid = vlm.fast_memory(U[rows], U_valid[rows], batch.state[rows], batch.state_mask[rows])
+            fast = vlm.fast.loss(memory, memory_valid, batch.fast_ids[rows], batch.fast_valid[rows])
+            total = total + cfg.lambda_fast * fast
+            terms["fast"] = fast.item()
+        if bool(batch.has_vqa.any()):
+            rows = batch.has_vqa.nonzero()[:, 0]
+            vqa = vlm.vqa.loss(U[rows], U_valid[rows], batch.answer_ids[rows], batch.answer_valid[rows])
+            total = total + cfg.lambda_vqa * vqa
+            terms["vqa"] = vqa.item()
+        terms["total"] = total.item()
+        return total, terms
+
+    @torch.inference_mode()
+    def answer(self, composite: NDArray[np.uint8], present: NDArray[np.bool_], question: str) -> str:
+        """Greedy VQA answer (for evaluating the VQA head)."""
+        U, U_valid = self.model.vlm(self._observation([composite], [present], [question]))
+        return self.text_tokenizer.decode(self.model.vlm.vqa.generate(U, U_valid)[0].tolist())
+
+    # ----- checkpoints --------------------------------------------------------------------------
+
+    def save(self, directory: Path) -> Path:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        self.text_tokenizer.save(directory / TEXT_TOKENIZER_FILE)
+        if self.fast_tokenizer is not None:
+            self.fast_tokenizer.save(directory / FAST_TOKENIZER_FILE)
+        manifest = {
+            "config": to_dict(self.config),
+            "normalizer": self.normalizer.to_dict(),
+            "version": self.info.version,
+            "parent_version": self.info.parent_version,
+            "data_summary": dict(self.info.data_summary),
+            "text_tokenizer": TEXT_TOKENIZER_FILE,
+            "fast_tokenizer": FAST_TOKENIZER_FILE if self.fast_tokenizer is not None else None,
+        }
+        return save_checkpoint(directory, "policy", self.model, manifest)
+
+    @classmethod
+    def load(cls, directory: Path) -> VLWAPolicy:
+        directory = Path(directory)
+        manifest = read_manifest(directory, "policy")
+        config = from_dict(PolicyConfig, manifest["config"])
+        model = PolicyModel(config)
+        model.load_state_dict(load_weights(directory, manifest))
+        text = TextTokenizer.load(directory / manifest["text_tokenizer"])
+        fast = None
+        if manifest["fast_tokenizer"] is not None:
+            fast = FASTTokenizer.load(config.fast, directory / manifest["fast_tokenizer"])
+        info = PolicyInfo(manifest["version"], manifest["parent_version"], manifest["data_summary"])
+        return cls(config, model, text, Normalizer.from_dict(manifest["normalizer"]), fast_tokenizer=fast, info=info)

@@ -1,0 +1,96 @@
+"""What goes into and comes out of `VLWAPolicy`: requests, results, training samples and batches."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor
+
+from shared.vlwa.observation import Observation
+
+
+@dataclass(frozen=True)
+class ActRequest:
+    """One observation to act on. `state` is the embodiment's native (d_e,) state (NaN = not measured)."""
+
+    views: Mapping[str, NDArray | None]
+    instruction: str
+    state: NDArray
+    embodiment: str
+
+
+@dataclass(frozen=True)
+class ActResult:
+    native: NDArray[np.float64]
+    """(H, d_e) native targets; ee poses in the conditioning camera frame (canonical action space)."""
+    canonical: NDArray[np.float32]
+    """(H, 130) the chunk in the policy's action representation, unnormalised, zero outside `mask`."""
+    mask: NDArray[np.float32]
+    """(130,) the dimensions this embodiment has."""
+    embedding: NDArray[np.float32]
+    """(d,) the visual/semantic embedding (same as `VLWAPolicy.embedding`)."""
+    version: str
+
+
+@dataclass(frozen=True)
+class TrainSample:
+    """One training example; the supervision it carries decides which loss terms it enters.
+
+    action/action_mask: (H, 130) target in the policy's action representation, unnormalised, built
+    with `policy.action_space.chunk(...)`; None for samples without actions (e.g. VQA).
+    answer: the VQA answer to `text` (then `text` is the question); None otherwise.
+    """
+
+    composite: NDArray[np.uint8]
+    present: NDArray[np.bool_]
+    text: str
+    embodiment: str
+    state: NDArray
+    action: NDArray | None = None
+    action_mask: NDArray | None = None
+    answer: str | None = None
+
+
+@dataclass(frozen=True)
+class PolicyBatch:
+    """Model-ready tensors (normalised). Index with a tensor/slice to take a sub-batch."""
+
+    obs: Observation  # composite, view mask, text (the instruction, or the question of a VQA sample)
+    state: Tensor  # (B, 130) normalised
+    state_mask: Tensor  # (B, 130)
+    action: Tensor  # (B, H, 130) normalised (zeros where has_action is False)
+    action_mask: Tensor  # (B, H, 130)
+    has_action: Tensor  # (B,) bool
+    fast_ids: Tensor  # (B, L_fast) long, FAST tokens ending in [EOS] (truncated to the decoder length)
+    fast_valid: Tensor  # (B, L_fast) bool
+    has_fast: Tensor  # (B,) bool
+    answer_ids: Tensor  # (B, L_answer) long
+    answer_valid: Tensor  # (B, L_answer) bool
+    has_vqa: Tensor  # (B,) bool
+    wm_features: Tensor | None = None  # (B, L_W, d_W) frozen D_t, see `VLWAPolicy.precompute_wm_features`
+    wm_valid: Tensor | None = None  # (B, L_W) bool
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def __getitem__(self, index: Tensor | slice) -> PolicyBatch:
+        return PolicyBatch(
+            **{f.name: (None if (v := getattr(self, f.name)) is None else v[index]) for f in dataclasses.fields(self)}
+        )
+
+    @staticmethod
+    def concat(batches: list[PolicyBatch]) -> PolicyBatch:
+        def cat(name: str) -> Tensor | Observation | None:
+            values = [getattr(b, name) for b in batches]
+            if any(v is None for v in values):
+                return None
+            if name == "obs":
+                return Observation.concat(values)
+            return torch.cat(values)
+
+        return PolicyBatch(**{f.name: cat(f.name) for f in dataclasses.fields(PolicyBatch)})
