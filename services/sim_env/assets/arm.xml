@@ -23,7 +23,7 @@ Collision: arm links are visual only (contype 0); palm and fingers collide with 
               density="300" rgba="0.2 0.2 0.22 1"/>
       </default>
       <default class="finger">
-        <joint type="slide" range="0 0.045" damping="10" armature="0.01"/>
+        <joint type="slide" range="0 0.045" damping="10" armature="0.2"/>
         <position kp="300" kv="10" ctrlrange="0 0.045" forcerange="-12 12"/>
       </default>
     </default>

@@ -34,6 +34,8 @@ FLOOR_TOP = 0.017
 WALL_TOP = 0.081
 HANDLE_X = -0.158
 HANDLE_Z = 0.06
+ITEM_CLEARANCE_Y = 0.2
+"""Least lateral distance between the item and the cabinet centre (cabinet half width 0.13 + item)."""
 HANDLE_GRIP = 0.5
 """Gripper opening while approaching the bar: wide enough for it, narrow enough to miss the drawer."""
 
@@ -74,6 +76,11 @@ def add_cabinet(spec: mujoco.MjSpec, look_rgba, placement: Placement) -> None:
     drawer.add_geom(name="handle", type=box, pos=[HANDLE_X, 0, HANDLE_Z], size=[0.007, 0.05, 0.007], rgba=metal)
 
 
+def _clear_of_drawer(pos: dict[str, tuple[float, float]]) -> bool:
+    """The item must not stand where the cabinet is or where its drawer slides out."""
+    return abs(pos["item"][1] - pos["cabinet"][1]) >= ITEM_CLEARANCE_Y
+
+
 class DrawerStow(Task):
     ITEM = ObjectFamily("item", (0.022, 0.022, 0.022))
     CABINET = ObjectFamily(
@@ -91,7 +98,9 @@ class DrawerStow(Task):
     def sample(self, rng: np.random.Generator, split: SplitSpec, sides: tuple[str, ...]) -> Sampled:
         item = self.ITEM.sample(rng, split)
         cabinet = self.CABINET.sample(rng, split)
-        pos = sample_layout(rng, split, self.SEEN, left_of=("item", "cabinet"), min_dist=0.2, beyond=self.BEYOND)
+        pos = sample_layout(
+            rng, split, self.SEEN, left_of=("item", "cabinet"), min_dist=0.2, beyond=self.BEYOND, valid=_clear_of_drawer
+        )
         return Sampled(
             objects={"item": item, "cabinet": cabinet},
             placements={

@@ -9,7 +9,7 @@ objects are at least `min_dist` apart.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -24,9 +24,10 @@ def sample_layout(
     left_of: tuple[str, str],
     min_dist: float,
     beyond: Mapping[str, Region] | None = None,
+    valid: Callable[[dict[str, tuple[float, float]]], bool] | None = None,
     max_tries: int = 2000,
 ) -> dict[str, tuple[float, float]]:
-    """Object name -> (x, y) for `split`."""
+    """Object name -> (x, y) for `split`; `valid` rejects draws a task cannot use (e.g. in the way)."""
     a, b = left_of
     for _ in range(max_tries):
         if split.positions == "seen":
@@ -43,6 +44,6 @@ def sample_layout(
             for q in names[i + 1 :]
         )
         relation_holds = pos[a][1] > pos[b][1]
-        if far_enough and relation_holds == (split.positions == "seen"):
+        if far_enough and relation_holds == (split.positions == "seen") and (valid is None or valid(pos)):
             return pos
     raise RuntimeError(f"no layout for {sorted(seen)} in split {split.name} after {max_tries} draws")
