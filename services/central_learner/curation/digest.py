@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from services.central_learner.curation.manifest import Source
 from services.central_learner.curation.visual import FrameStats, frame_stats
 from shared.recording import Episode, EpisodeMeta, Outcome
+from shared.recording import schema as fmt
 from shared.views import VIEW_ORDER
 
 F64 = NDArray[np.float64]
@@ -59,7 +60,14 @@ class EpisodeDigest:
     confidence: NDArray[np.float32] | None
     outcome: Outcome | None
     frames: dict[str, FrameStats]
-    """Recorded views only."""
+    """Views with a recorded camera channel (a missing one is the schema check's business)."""
+    depth_change: dict[str, F64]
+    """Views with a recorded depth channel -> (T,) share of pixels whose depth changed by >= 1 mm
+    since the previous step: a second sensor of the same camera, to tell a frozen colour stream
+    from a scene that really stands still."""
+    camera_motion: dict[str, F64]
+    """Recorded views with camera poses -> (T,) how far the camera moved since the previous step:
+    max(translation / 1 cm, rotation / 0.02 rad); 0 at step 0, NaN where a pose is missing."""
     clip_steps: NDArray[np.int64]
     clip_frames: NDArray[np.uint8]
     """(K, S, 3S, 3) composites at ``clip_steps``."""
@@ -95,6 +103,33 @@ def control_interface(meta: EpisodeMeta) -> str:
     return str(value)
 
 
+def depth_change(depth: NDArray[np.float32]) -> F64:
+    """(T, S, S) metres (NaN = no depth) -> (T,) share of pixels whose depth changed by >= 1 mm
+    (or appeared / vanished) since the previous step; 0 at step 0."""
+    out = np.zeros(len(depth))
+    if len(depth) < 2:
+        return out
+    a, b = depth[1:], depth[:-1]
+    with np.errstate(invalid="ignore"):
+        moved = np.abs(a - b) >= 0.001 - 1e-6
+    moved |= np.isnan(a) != np.isnan(b)
+    out[1:] = moved.reshape(len(a), -1).mean(axis=1)
+    return out
+
+
+def camera_motion(poses: F64) -> F64:
+    """(T, 4, 4) camera poses -> (T,) per-step motion in units of 1 cm or 0.02 rad, whichever is larger."""
+    out = np.zeros(len(poses))
+    if len(poses) < 2:
+        return out
+    trans = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    rel = np.swapaxes(poses[:-1, :3, :3], -1, -2) @ poses[1:, :3, :3]
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    rot = np.arccos(np.clip(cos, -1.0, 1.0))
+    out[1:] = np.maximum(trans / 0.01, rot / 0.02)
+    return out
+
+
 def digest(episode: Episode, root: Path, clip_frames: int = 24) -> EpisodeDigest:
     """Digest an episode read with images. ``root`` is the data root its path is made relative to."""
     try:
@@ -118,7 +153,17 @@ def digest(episode: Episode, root: Path, clip_frames: int = 24) -> EpisodeDigest
         progress=episode.progress,
         confidence=episode.confidence,
         outcome=episode.outcome,
-        frames={v: frame_stats(episode.images[v]) for v in episode.meta.views if v in episode.images},
+        frames={
+            v: frame_stats(episode.images[v])
+            for v in episode.meta.views
+            if v in episode.images and fmt.rgb_topic(v) not in episode.missing_channels
+        },
+        depth_change={
+            v: depth_change(depth)
+            for v, depth in episode.depth.items()
+            if fmt.depth_topic(v) not in episode.missing_channels
+        },
+        camera_motion={v: camera_motion(poses) for v, poses in episode.cam_world.items()},
         clip_steps=steps,
         clip_frames=episode_frames(episode, steps) if len(steps) else np.zeros((0, 1, 3, 3), np.uint8),
     )

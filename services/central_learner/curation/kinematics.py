@@ -55,10 +55,12 @@ def pairwise_distance(a: F64, b: F64, kind: str) -> F64:
     return np.max(np.abs(a - b), axis=-1)
 
 
-def spike_steps(x: F64, block: Block, threshold: float) -> B:
+def spike_steps(x: F64, block: Block, threshold: float, end_factor: float = 1.5) -> B:
     """(T,) steps where the block's value leaves and returns: far (> threshold) from both neighbours
-    while the neighbours are close (< threshold / 2) to each other. At the two ends, far from the
-    only neighbour while that neighbour agrees with the next one. NaN rows are never spikes."""
+    while the neighbours are close (< threshold / 2) to each other. At the two ends only one
+    neighbour exists and a last command legitimately differs (release, retreat), so the threshold
+    there is ``end_factor`` times higher and the neighbour must agree with the next one. NaN rows are
+    never spikes."""
     v = x[:, block.dims]
     n = len(v)
     out = np.zeros(n, dtype=bool)
@@ -68,8 +70,8 @@ def spike_steps(x: F64, block: Block, threshold: float) -> B:
         step = pairwise_distance(v[1:], v[:-1], block.kind)  # step[t] = d(v[t+1], v[t])
         skip = pairwise_distance(v[2:], v[:-2], block.kind)  # skip[t] = d(v[t+2], v[t])
         out[1:-1] = (step[:-1] > threshold) & (step[1:] > threshold) & (skip < threshold / 2)
-        out[0] = (step[0] > threshold) & (step[1] < threshold / 2)
-        out[-1] = (step[-1] > threshold) & (step[-2] < threshold / 2)
+        out[0] = (step[0] > end_factor * threshold) & (step[1] < threshold / 2)
+        out[-1] = (step[-1] > end_factor * threshold) & (step[-2] < threshold / 2)
     return out
 
 
@@ -97,14 +99,13 @@ def non_finite(x: F64, allow_missing_blocks: bool, embodiment: str) -> B:
 
 
 def identical_steps(x: F64, atol: float = 0.0) -> B:
-    """(T,) True at t >= 1 when row t equals row t - 1 (NaN equal to NaN); row 0 copies row 1."""
+    """(T,) True at t >= 1 when row t repeats row t - 1 (NaN equal to NaN); row 0 is never a repeat."""
     n = len(x)
     out = np.zeros(n, dtype=bool)
     if n < 2:
         return out
     same = (np.abs(x[1:] - x[:-1]) <= atol) | (np.isnan(x[1:]) & np.isnan(x[:-1]))
     out[1:] = same.all(axis=1)
-    out[0] = out[1]
     return out
 
 
@@ -149,9 +150,9 @@ def tracking_dims(embodiment: str) -> NDArray[np.int64]:
 
 def lag_fit(state: F64, action: F64, dims: NDArray[np.int64], max_lag: int = 10) -> LagFit | None:
     """Fit the action-to-state lag over ``dims`` (each normalised by the state's own spread over the
-    episode). None when the state barely moves (no lag is identifiable)."""
+    episode). None when the state barely moves or the action is not recorded (no lag to fit)."""
     s, a = state[:, dims], action[:, dims]
-    measured = np.isfinite(s).sum(axis=0) >= 2
+    measured = (np.isfinite(s).sum(axis=0) >= 2) & (np.isfinite(a).sum(axis=0) >= 2)
     spread = np.zeros(len(dims))
     spread[measured] = np.nanstd(s[:, measured], axis=0)
     moving = measured & (spread > 1e-4)
@@ -163,6 +164,9 @@ def lag_fit(state: F64, action: F64, dims: NDArray[np.int64], max_lag: int = 10)
     n = len(s)
     for lag in lags:
         diff = s[lag:] - a[: n - lag] if lag >= 0 else s[: n + lag] - a[-lag:]
-        per_step = np.nanmean(np.abs(diff) / spread, axis=1)
-        errors.append(float(np.nanmedian(per_step)) if np.isfinite(per_step).any() else np.inf)
+        rows = np.isfinite(diff).all(axis=1)
+        per_step = np.mean(np.abs(diff[rows]) / spread, axis=1)
+        errors.append(float(np.median(per_step)) if rows.sum() >= max_lag else np.inf)
+    if not np.isfinite(errors).any():
+        return None
     return LagFit(lags=lags.astype(np.int64), error=np.asarray(errors))

@@ -28,6 +28,8 @@ def words(text: str) -> list[str]:
 class CorpusReference:
     sharpness: Mapping[tuple[str, str], float]
     """(embodiment, view) -> median over episodes of the median frame sharpness."""
+    roughness: Mapping[tuple[str, str], float]
+    """(embodiment, view) -> median over episodes of the median frame roughness."""
     lag: Mapping[tuple[str, str], int]
     """(embodiment, control interface) -> median best action-to-state lag (steps)."""
     tracking_error: Mapping[tuple[str, str], float]
@@ -46,6 +48,7 @@ def episode_lag_fit(d: EpisodeDigest, max_lag: int) -> LagFit | None:
 
 def build_reference(digests: Sequence[EpisodeDigest], black_level: float, max_lag: int) -> CorpusReference:
     sharp: dict[tuple[str, str], list[float]] = {}
+    rough: dict[tuple[str, str], list[float]] = {}
     fits: dict[tuple[str, str], list[LagFit]] = {}
     vocab: Counter[str] = Counter()
     for d in digests:
@@ -53,6 +56,7 @@ def build_reference(digests: Sequence[EpisodeDigest], black_level: float, max_la
             lit = st.brightness >= black_level
             if lit.any():
                 sharp.setdefault((d.meta.embodiment, view), []).append(float(np.median(st.sharpness[lit])))
+                rough.setdefault((d.meta.embodiment, view), []).append(float(np.median(st.roughness[lit])))
         fit = episode_lag_fit(d, max_lag)
         if fit is not None:
             fits.setdefault((d.meta.embodiment, d.control_interface), []).append(fit)
@@ -61,6 +65,7 @@ def build_reference(digests: Sequence[EpisodeDigest], black_level: float, max_la
     tracking = {k: float(np.median([f.at(lag[k]) for f in v])) for k, v in fits.items()}
     return CorpusReference(
         sharpness={k: float(np.median(v)) for k, v in sharp.items()},
+        roughness={k: float(np.median(v)) for k, v in rough.items()},
         lag=lag,
         tracking_error=tracking,
         word_episodes=dict(vocab),

@@ -20,7 +20,6 @@ from services.central_learner.curation import visual as vis
 from services.central_learner.curation.crossmodal import instruction_names_object
 from services.central_learner.curation.digest import EpisodeDigest
 from services.central_learner.curation.manifest import Finding, Reason, merge_spans, span_length, spans_from_mask
-from services.central_learner.curation.quality import ee_positions
 from services.central_learner.curation.reference import CorpusReference, episode_lag_fit, words
 from shared.recording import schema as fmt
 
@@ -42,25 +41,30 @@ class ScreenConfig:
     """A frame whose 99th-percentile luminance is below this (0..255) is black."""
     blur_ratio: float = 0.15
     """Sharper than this fraction of the view's corpus median, or the frame is blurred."""
-    noise_ratio: float = 12.0
-    """Sharper than this multiple of the view's corpus median, or the frame is corrupted (noise)."""
+    noise_ratio: float = 20.0
+    """Rougher than this multiple of the view's corpus median (floored at 1 level), or the frame is
+    corrupted (noise); rendered and camera frames are smooth almost everywhere."""
     novelty_level: float = 40.0
     """Mean absolute intensity by which a frame departs from both neighbours beyond their own difference."""
     frozen_steps: int = 3
-    """Identical consecutive frames in one view for this many steps ..."""
-    frozen_motion_m: float = 0.01
-    """... while an end-effector moves this far (or another view changes) make a frozen view."""
+    """A view that repeats its previous frame this many steps in a row ..."""
+    frozen_depth_share: float = 0.01
+    frozen_camera_motion: float = 0.3
+    """... while the view's depth changes (this share of pixels per step) or, without depth, its camera
+    moves this far (units of 1 cm / 0.02 rad), make a frozen view."""
     static_steps: int = 8
-    """State, action and every view bit-identical for this many steps: the recording stalled."""
+    """State, action and every view repeat the previous step this many steps in a row: a stall."""
     inactivity_s: float = 4.0
     """Every block slower than `still_speed` for this long is prolonged inactivity."""
     still_speed: Mapping[str, float] = field(
         default_factory=lambda: {"joints": 0.02, "gripper": 0.02, "points": 0.005, "position": 0.005, "rotation": 0.02}
     )
     spike: Mapping[str, float] = field(
-        default_factory=lambda: {"joints": 0.6, "gripper": 0.7, "points": 0.06, "position": 0.12, "rotation": 0.9}
+        default_factory=lambda: {"joints": 0.6, "points": 0.06, "position": 0.12, "rotation": 0.9}
     )
-    """A value that jumps this far from both neighbours (and back) in one step is an extreme value."""
+    """A value that jumps this far from both neighbours (and back) in one step is an extreme value.
+    Grippers are left out: their commands are step functions, and their range is narrow enough that
+    `value_range` catches a wild one."""
     value_range: Mapping[str, tuple[float, float]] = field(
         default_factory=lambda: {
             "joints": (-2 * np.pi, 2 * np.pi),
@@ -183,18 +187,40 @@ def check_timestamps(d: EpisodeDigest, cfg: ScreenConfig) -> list[Finding]:
 # ------------------------------------------------------------------------------------ visual quality
 
 
-def _ee_motion_over_runs(d: EpisodeDigest, run_mask: B, min_motion_m: float) -> B:
-    """For each run of ``run_mask``: did an end-effector move more than ``min_motion_m`` from the
-    step before the run to its last step (motion the frozen frames failed to show)?"""
-    moved = np.zeros(d.num_steps, dtype=bool)
-    positions = ee_positions(d.state, d.meta.embodiment)
-    padded = np.concatenate([[False], run_mask, [False]]).astype(np.int8)
+def _run_edges(mask: B) -> list[tuple[int, int]]:
+    """Half-open (start, end) of every run of True."""
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
     edges = np.flatnonzero(np.diff(padded))
-    for start, end in zip(edges[::2], edges[1::2], strict=True):
-        first = max(start - 1, 0)
-        dist = [np.linalg.norm(p[end - 1] - p[first]) for p in positions]
-        moved[start:end] = np.nanmax([*dist, 0.0]) > min_motion_m
-    return moved
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _frozen_view(d: EpisodeDigest, view: str, runs: B, cfg: ScreenConfig) -> B:
+    """The repeated frames of ``runs`` (runs of repeats in one view) that should have changed.
+
+    With a depth channel for the view the answer is its depth: the same camera's second sensor saw
+    the scene change while the colour image stood still. Without depth, only a camera that moved
+    during the run proves it (a moving camera always sees a new image); a still camera without depth
+    may legitimately see nothing move (the wrist camera of an idle arm) and is not judged."""
+    depth = d.depth_change.get(view)
+    cam = d.camera_motion.get(view)
+    out = np.zeros(d.num_steps, dtype=bool)
+    for start, end in _run_edges(runs):
+        if depth is not None and len(depth) == d.num_steps:
+            # A few pixels flip between millimetres as a still robot settles; a moving scene moves many.
+            out[start:end] = float(np.mean(depth[start:end])) > cfg.frozen_depth_share
+        elif cam is not None and len(cam) == d.num_steps:
+            out[start:end] = float(np.nansum(cam[start:end])) > cfg.frozen_camera_motion
+    return out
+
+
+def stalled_steps(d: EpisodeDigest, cfg: ScreenConfig) -> B:
+    """Steps that repeat the previous one in state, action and every view, in runs of at least
+    ``static_steps``: the recording stalled (or the world froze) there."""
+    identical = kin.identical_steps(d.state) & kin.identical_steps(d.action)
+    for st in d.frames.values():
+        if len(st.change) == d.num_steps:
+            identical &= vis.frozen_frames(st, level=0.01)
+    return vis.runs(identical, cfg.static_steps)
 
 
 def check_visual(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> list[Finding]:
@@ -202,26 +228,20 @@ def check_visual(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> l
     kinds: tuple[Reason, ...] = ("black_frames", "blurred_frames", "corrupted_frames", "frozen_frames")
     masks = {r: np.zeros(d.num_steps, dtype=bool) for r in kinds}
     views: dict[Reason, set[str]] = {r: set() for r in kinds}
-    changes = {v: np.nan_to_num(st.change, nan=np.inf) for v, st in d.frames.items()}
+    stalled = stalled_steps(d, cfg)  # a stall repeats every view; the motion check reports it
     for view, st in d.frames.items():
         if len(st.brightness) != d.num_steps:
             continue
         black = vis.black_frames(st, cfg.black_level)
         sharp = ref.sharpness.get((d.meta.embodiment, view))
+        rough = ref.roughness.get((d.meta.embodiment, view), 0.0)
         found: dict[Reason, B] = {"black_frames": black}
+        found["corrupted_frames"] = vis.corrupted_frames(st, rough, cfg.noise_ratio, cfg.novelty_level, black)
         if sharp is not None and sharp > 0:
             found["blurred_frames"] = vis.blurred_frames(st, sharp, cfg.blur_ratio, black)
-            found["corrupted_frames"] = vis.corrupted_frames(st, sharp, cfg.noise_ratio, cfg.novelty_level, black)
-        frozen = vis.runs(vis.frozen_frames(st, level=0.01) & ~black, cfg.frozen_steps + 1)
+        frozen = vis.runs(vis.frozen_frames(st, level=0.01) & ~black & ~stalled, cfg.frozen_steps)
         if frozen.any():
-            others_move = np.zeros(d.num_steps, dtype=bool)
-            for other, ch in changes.items():
-                if other != view:
-                    others_move |= ch > 0.5
-            scene_moves = _ee_motion_over_runs(d, frozen, cfg.frozen_motion_m) | others_move
-            # The first frame of a run is the held original; the repeats are the defect.
-            repeats = frozen & np.concatenate([[False], frozen[:-1]])
-            found["frozen_frames"] = repeats & scene_moves
+            found["frozen_frames"] = _frozen_view(d, view, frozen, cfg)
         for reason, mask in found.items():
             if mask.any():
                 masks[reason] |= mask
@@ -243,11 +263,7 @@ def check_motion(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> l
     blocks = kin.blocks(emb)
     human = d.source == "human"
 
-    identical = kin.identical_steps(d.state) & kin.identical_steps(d.action)
-    for st in d.frames.values():
-        identical &= vis.frozen_frames(st, level=0.01)
-    static = vis.runs(identical, cfg.static_steps + 1)
-    static &= np.concatenate([[False], static[:-1]])  # the first step of a run is the original
+    static = stalled_steps(d, cfg)
     if static.any():
         out.append(_finding("static_segment", f"state, action and video frozen at {_steps_text(static)}", static))
 
@@ -258,11 +274,18 @@ def check_motion(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> l
 
     extreme = np.zeros(d.num_steps, dtype=bool)
     named: set[str] = set()
-    for name, x in (("state", d.state), ("action", d.action)):
+    recorded = [
+        (name, x)
+        for name, topic, x in (("state", fmt.STATE_TOPIC, d.state), ("action", fmt.ACTION_TOPIC, d.action))
+        if topic not in d.missing_channels
+    ]
+    for name, x in recorded:
         bad = kin.non_finite(x, allow_missing_blocks=human, embodiment=emb)
         for b in blocks:
             low, high = cfg.value_range[b.kind]
-            bad_b = kin.spike_steps(x, b, cfg.spike[b.kind]) | kin.out_of_range(x, b, low, high)
+            bad_b = kin.out_of_range(x, b, low, high)
+            if b.kind in cfg.spike:
+                bad_b |= kin.spike_steps(x, b, cfg.spike[b.kind])
             if bad_b.any():
                 named.add(f"{name} {b.name}")
             bad |= bad_b
@@ -289,12 +312,13 @@ def check_motion(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> l
 # ----------------------------------------------------------------------------- cross-modal consistency
 
 
-def check_instruction(d: EpisodeDigest) -> list[Finding]:
+def check_instruction(d: EpisodeDigest, ref: CorpusReference) -> list[Finding]:
     moved = d.outcome.moved_object if d.outcome is not None else None
     if not moved:
         return []
     attributes = d.meta.object_attributes.get(moved.rsplit("/", maxsplit=1)[-1], {})
-    if not instruction_names_object(d.language, moved, attributes):
+    spoken = {w for w, n in ref.word_episodes.items() if n >= 2}
+    if not instruction_names_object(d.language, moved, attributes, spoken):
         return [_finding("instruction_mismatch", f"instruction {d.language!r} does not name the moved {moved!r}")]
     return []
 
@@ -309,7 +333,7 @@ def screen_episode(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) ->
         *check_timestamps(d, cfg),
         *check_visual(d, ref, cfg),
         *check_motion(d, ref, cfg),
-        *check_instruction(d),
+        *check_instruction(d, ref),
     ]
     spans = merge_spans([s for f in findings for s in f.spans])
     whole = tuple(f for f in findings if not f.spans)

@@ -24,7 +24,10 @@ class FrameStats:
     """Per-frame statistics of one view, each ``(T,)`` float64 (pixel units 0..255).
 
     brightness: 99th percentile of luminance (a black frame has no bright pixel).
-    sharpness: variance of the 4-neighbour Laplacian of luminance (blur lowers it, noise raises it).
+    sharpness: variance of the 4-neighbour Laplacian of luminance (blur lowers it).
+    roughness: median absolute Laplacian of luminance. A rendered or photographed scene is smooth
+        almost everywhere (edges are few), so this stays small however sharp the edges are; per-pixel
+        noise or garbage makes it large.
     change: mean absolute difference to the previous frame (``change[0]`` is NaN).
     novelty: how far the frame is from both neighbours, beyond how far those are from each other:
         ``min(|I_t - I_t-1|, |I_t - I_t+1|) - |I_t-1 - I_t+1|`` (mean absolute, NaN at the ends).
@@ -33,6 +36,7 @@ class FrameStats:
 
     brightness: F64
     sharpness: F64
+    roughness: F64
     change: F64
     novelty: F64
 
@@ -47,6 +51,7 @@ def frame_stats(frames: NDArray[np.uint8]) -> FrameStats:
     brightness = np.percentile(y.reshape(n, -1), 99, axis=1) if n else np.zeros(0)
     lap = 4 * y[:, 1:-1, 1:-1] - y[:, :-2, 1:-1] - y[:, 2:, 1:-1] - y[:, 1:-1, :-2] - y[:, 1:-1, 2:]
     sharpness = lap.reshape(n, -1).var(axis=1) if n else np.zeros(0)
+    roughness = np.median(np.abs(lap).reshape(n, -1), axis=1) if n else np.zeros(0)
     rgb = f.astype(np.int16)
     change = np.full(n, np.nan)
     novelty = np.full(n, np.nan)
@@ -55,7 +60,7 @@ def frame_stats(frames: NDArray[np.uint8]) -> FrameStats:
     if n > 2:
         skip = np.abs(rgb[2:] - rgb[:-2]).mean(axis=(1, 2, 3))
         novelty[1:-1] = np.minimum(change[1:-1], change[2:]) - skip
-    return FrameStats(brightness=brightness, sharpness=sharpness, change=change, novelty=novelty)
+    return FrameStats(brightness=brightness, sharpness=sharpness, roughness=roughness, change=change, novelty=novelty)
 
 
 def black_frames(stats: FrameStats, level: float) -> B:
@@ -69,15 +74,14 @@ def blurred_frames(stats: FrameStats, reference_sharpness: float, ratio: float, 
 
 
 def corrupted_frames(
-    stats: FrameStats, reference_sharpness: float, sharpness_ratio: float, novelty_level: float, black: B
+    stats: FrameStats, reference_roughness: float, roughness_ratio: float, novelty_level: float, black: B
 ) -> B:
-    """Non-black frames that are implausibly sharp (noise, garbage) for the view, or that do not fit the
+    """Non-black frames that are rough like noise or garbage (roughness above ``roughness_ratio``
+    times the view's reference, and above 1 intensity level in any case), or that do not fit the
     motion of their neighbours (novelty above ``novelty_level``, mean absolute 0..255)."""
-    too_sharp = stats.sharpness > sharpness_ratio * reference_sharpness
+    rough = stats.roughness > roughness_ratio * max(reference_roughness, 1.0)
     glitch = np.nan_to_num(stats.novelty, nan=0.0) > novelty_level
-    # A glitch frame also makes its neighbours look novel only if they are glitches too; a lone
-    # good frame next to a black one is left to the black-frame check.
-    return (too_sharp | glitch) & ~black
+    return (rough | glitch) & ~black
 
 
 def runs(mask: B, min_length: int) -> B:
@@ -93,9 +97,6 @@ def runs(mask: B, min_length: int) -> B:
 
 
 def frozen_frames(stats: FrameStats, level: float) -> B:
-    """Frames identical (mean absolute change below ``level``) to the previous one. Frame 0 is
-    counted with a frozen frame 1 so that a run covers every repeated frame."""
-    still = np.nan_to_num(stats.change, nan=np.inf) < level
-    if len(still) > 1:
-        still[0] = still[1]
-    return still
+    """Frames identical (mean absolute change below ``level``) to the previous one: the repeats.
+    Frame 0 has no previous frame and is never a repeat."""
+    return np.nan_to_num(stats.change, nan=np.inf) < level
