@@ -6,7 +6,8 @@ experts (tool poses + gripper opening), the variation splits and the env are sha
 - The hand is kinematic: a mocap wrist body and five mocap fingertip bodies, placed every control
   step from the native action (wrist pose in the head-camera frame, fingertips in the wrist frame).
   Its geoms do not push anything. The thumb and index tips are the "pads" the tasks' grasp checks
-  look at: they report contacts within 1 cm of an object but exert no force (MuJoCo margin/gap).
+  look at: they report contacts within 1 cm of an object but exert no force unless 6 cm deep (MuJoCo
+  margin/gap).
 - Grasping is a simple attachment: once the fingers are closed (closure >= 0.8) with the grasp point
   within 3.5 cm of a free object's centre, the object follows the wrist rigidly (its weight cancelled)
   until the fingers open (closure < 0.5); then it falls under physics.
@@ -70,7 +71,7 @@ RELEASE_CLOSURE = 0.5
 ATTACH_RADIUS = 0.035
 CLOSURE_RATE = 0.34
 """Largest change of the hand closure per control step (a human hand closes in about 3 steps)."""
-PAD_MARGIN, PAD_GAP = 0.01, 0.03
+PAD_MARGIN, PAD_GAP = 0.01, 0.07
 REST_TOOL_POS = (0.30, -0.12, 0.16)
 # Knuckles in the wrist frame: each fingertip's capsule points back towards its knuckle.
 _KNUCKLES = np.array([[0.0, 0.035, -0.012], [0.045, 0.026, 0.0], [0.048, 0.008, 0.0], [0.046, -0.01, 0.0]])
