@@ -51,7 +51,7 @@ from services.sim_env.human.hand import (
 from services.sim_env.human.head import HeadMotion, head_pose
 from shared.canonical import FINGER_ORDER
 from shared.embodiments import Embodiment, get_embodiment
-from shared.geometry import make_pose, matrix_to_pose6, matrix_to_quat, pose6_to_matrix, se3_inverse
+from shared.geometry import make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
 
 F64 = NDArray[np.float64]
 
@@ -114,7 +114,7 @@ class HumanRobot:
         wrist.add_geom(
             type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[-0.07, 0, 0, -0.015, 0, 0], size=[0.022, 0, 0], **visual
         )
-        tcp_quat = matrix_to_quat(T_WRIST_TOOL[:3, :3])
+        tcp_quat = _quat(T_WRIST_TOOL[:3, :3])
         wrist.add_site(name=f"{SIDE}/tcp", pos=list(GRASP_POINT), quat=list(tcp_quat), size=[0.005, 0, 0], group=4)
         for i, finger in enumerate(FINGER_ORDER):
             tip = spec.worldbody.add_body(name=f"{SIDE}/tip_{finger}", mocap=True, pos=[0.2, -0.1, 0.3])
@@ -167,6 +167,7 @@ class BoundHuman:
         self._closure_cmd = 0.0
         self._attached: tuple[int, int, int, F64] | None = None
         self._estimate: tuple[int, F64, float] | None = None
+        self._cam: tuple[int, F64, F64] | None = None
 
     # -------------------------------------------------------------------------------------- episode
 
@@ -182,27 +183,36 @@ class BoundHuman:
         self._closure_cmd = 0.0
         self._attached = None
         self._estimate = None
+        self._cam = None
         self._place_head()
         tool = make_pose(np.diag([-1.0, 1.0, -1.0]), REST_TOOL_POS)  # top-down, fingers forward
         self._place_hand(tool @ T_TOOL_WRIST, OPEN_TIPS)
 
-    def cam_world(self, step: int | None = None) -> F64:
-        """(4, 4) head camera pose at control step ``step`` (default: now)."""
-        return head_pose(self.motion, (self.t if step is None else step) * self.robot.control_dt)
+    def cam_world(self) -> F64:
+        """(4, 4) head camera pose now (computed once per step)."""
+        if self._cam is None or self._cam[0] != self.t:
+            T = head_pose(self.motion, self.t * self.robot.control_dt)
+            self._cam = (self.t, T, se3_inverse(T))
+        return self._cam[1]
+
+    def _cam_inv(self) -> F64:
+        self.cam_world()
+        assert self._cam is not None
+        return self._cam[2]
 
     def _place_head(self) -> None:
         T = self.cam_world()
         self.data.mocap_pos[self._head] = T[:3, 3]
-        self.data.mocap_quat[self._head] = matrix_to_quat(T[:3, :3])
+        self.data.mocap_quat[self._head] = _quat(T[:3, :3])
 
     def _place_hand(self, wrist_world: F64, tips: F64) -> None:
         self.wrist_world, self.tips = wrist_world, tips
         self.data.mocap_pos[self._wrist] = wrist_world[:3, 3]
-        self.data.mocap_quat[self._wrist] = matrix_to_quat(wrist_world[:3, :3])
+        self.data.mocap_quat[self._wrist] = _quat(wrist_world[:3, :3])
         R, p = wrist_world[:3, :3], wrist_world[:3, 3]
         for mocap, tip, knuckle in zip(self._tips, tips, _KNUCKLES, strict=True):
             self.data.mocap_pos[mocap] = p + R @ tip
-            self.data.mocap_quat[mocap] = matrix_to_quat(_z_towards(R @ (knuckle - tip)))
+            self.data.mocap_quat[mocap] = _quat(_z_towards(R @ (knuckle - tip)))
 
     # -------------------------------------------------------------------------------------- state
 
@@ -210,20 +220,20 @@ class BoundHuman:
         """(42,) true hand pose now: wrist in the current head-camera frame, tips in the wrist frame; the
         left-hand block is 0 (there is no left hand)."""
         out = np.zeros(self.emb.native_dim)
-        wrist_cam = se3_inverse(self.cam_world()) @ self.wrist_world
+        wrist_cam = self._cam_inv() @ self.wrist_world
         out[self.block : self.block + 6] = matrix_to_pose6(wrist_cam)
         out[self.block + 6 : self.block + 21] = self.tips.ravel()
         return out
 
     def visible(self) -> bool:
         """Is the wrist inside the head camera's image (and in front of it)?"""
-        p = (se3_inverse(self.cam_world()) @ np.append(self.wrist_world[:3, 3], 1.0))[:3]
+        p = (self._cam_inv() @ np.append(self.wrist_world[:3, 3], 1.0))[:3]
         depth = -p[2]
         return bool(depth > 0.05 and max(abs(p[0]), abs(p[1])) / depth <= self._cam_fov)
 
     def _estimated(self) -> tuple[F64, float]:
         if self._estimate is None or self._estimate[0] != self.t:
-            wrist_cam = se3_inverse(self.cam_world()) @ self.wrist_world
+            wrist_cam = self._cam_inv() @ self.wrist_world
             hand, conf = self._estimator.estimate(wrist_cam, self.tips, self.visible())
             out = np.full(self.emb.native_dim, np.nan)
             out[self.block : self.block + 21] = hand
@@ -276,7 +286,7 @@ class BoundHuman:
             body, qadr, vadr, rel = self._attached
             obj = self.wrist_world @ rel
             d.qpos[qadr : qadr + 3] = obj[:3, 3]
-            d.qpos[qadr + 3 : qadr + 7] = matrix_to_quat(obj[:3, :3])
+            d.qpos[qadr + 3 : qadr + 7] = _quat(obj[:3, :3])
             d.qvel[vadr : vadr + 6] = 0.0
             # Cancel the object's weight while it is held, so it does not sag between control steps.
             d.xfrc_applied[body, :3] = -m.body_subtreemass[body] * m.opt.gravity
@@ -292,19 +302,30 @@ class BoundHuman:
         goal = 1.0 - float(np.clip(opening, 0.0, 1.0))
         self._closure_cmd += float(np.clip(goal - self._closure_cmd, -CLOSURE_RATE, CLOSURE_RATE))
         out = np.zeros(self.emb.native_dim)
-        wrist_cam = se3_inverse(self.cam_world()) @ np.asarray(tool) @ T_TOOL_WRIST
+        wrist_cam = self._cam_inv() @ np.asarray(tool) @ T_TOOL_WRIST
         out[self.block : self.block + 6] = matrix_to_pose6(wrist_cam)
         out[self.block + 6 : self.block + 21] = fingertips(self._closure_cmd).ravel()
         return out
 
 
+def _quat(R: F64) -> F64:
+    """wxyz of one rotation matrix (MuJoCo's C routine: this runs for seven bodies every step)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
+    return q
+
+
+def _cross(a: F64, b: F64) -> F64:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _z_towards(direction: F64) -> F64:
     """A rotation whose z axis points along ``direction``."""
-    z = direction / max(np.linalg.norm(direction), 1e-9)
+    z = direction / max(float(np.sqrt(direction @ direction)), 1e-9)
     helper = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
+    x = _cross(helper, z)
+    x /= np.sqrt(x @ x)
+    return np.stack([x, _cross(z, x), z], axis=1)
 
 
 assert CLOSED_TIPS.shape == OPEN_TIPS.shape == _KNUCKLES.shape
