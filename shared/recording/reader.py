@@ -159,12 +159,12 @@ class _Assembler:
             if self.want_images:
                 view = topic.split("/")[2]
                 frames = self.images.setdefault(view, np.zeros_like(self.images[VIEW_ORDER[0]]))
-                frames[t] = fmt.decode_png(msg["data"])
+                frames[t] = fmt.decode_png(msg["data"], self.meta.image_size)
         elif topic.startswith("/camera/") and kind == "depth":
             if self.want_depth:
                 view, S = topic.split("/")[2], self.meta.image_size
                 frames = self.depth.setdefault(view, np.full((self.T, S, S), np.nan, np.float32))
-                frames[t] = fmt.decode_depth(msg["data"])
+                frames[t] = fmt.decode_depth(msg["data"], S)
         elif kind == "pose" or topic == fmt.ACTION_CAMERA_TOPIC:
             m = np.asarray(msg["matrix"], np.float64).reshape(4, 4)
             self.poses.setdefault(topic, np.full((self.T, 4, 4), np.nan))[t] = m

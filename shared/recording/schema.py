@@ -277,11 +277,20 @@ def encode_png(image: NDArray[np.uint8]) -> bytes:
     return buf.getvalue()
 
 
-def decode_png(data: bytes) -> NDArray[np.uint8]:
-    img = Image.open(io.BytesIO(data))
-    if img.mode != "RGB":
-        raise ValueError(f"expected an RGB PNG, got mode {img.mode}")
-    return np.asarray(img)
+def _open_png(data: bytes, modes: tuple[str, ...], size: int | None) -> Image.Image:
+    """Open a PNG and check mode and (square) size from its header, before anything is decompressed, so
+    a damaged or hostile frame claiming huge dimensions is refused without allocating for it."""
+    img = Image.open(io.BytesIO(data), formats=["PNG"])
+    if img.mode not in modes:
+        raise ValueError(f"expected a PNG of mode {' or '.join(modes)}, got {img.mode}")
+    if size is not None and img.size != (size, size):
+        raise ValueError(f"frame is {img.size[0]}x{img.size[1]}, the episode's image size is {size}")
+    return img
+
+
+def decode_png(data: bytes, size: int | None = None) -> NDArray[np.uint8]:
+    """PNG -> (H, W, 3) uint8; ``size`` is the expected side (checked before decoding)."""
+    return np.asarray(_open_png(data, ("RGB",), size))
 
 
 def encode_depth(depth_m: ArrayLike) -> bytes:
@@ -295,10 +304,7 @@ def encode_depth(depth_m: ArrayLike) -> bytes:
     return buf.getvalue()
 
 
-def decode_depth(data: bytes) -> NDArray[np.float32]:
+def decode_depth(data: bytes, size: int | None = None) -> NDArray[np.float32]:
     """Inverse of `encode_depth`: float32 metres, NaN where no depth was stored."""
-    img = Image.open(io.BytesIO(data))
-    if img.mode not in ("I;16", "I"):
-        raise ValueError(f"expected a 16-bit grayscale PNG, got mode {img.mode}")
-    mm = np.asarray(img).astype(np.float32)
+    mm = np.asarray(_open_png(data, ("I;16", "I"), size)).astype(np.float32)
     return np.where(mm > 0, mm * np.float32(DEPTH_UNIT_M), np.float32(np.nan)).astype(np.float32)

@@ -132,9 +132,11 @@ class EpisodeWriter:
         if unknown:
             raise ValueError(f"{self.path} step {t}: images for views {sorted(unknown)} not in meta.views")
 
+        size = self.meta.image_size
         for view, img in step.images.items():
-            h, w = img.shape[:2]
-            self._put(fmt.rgb_topic(view), t, now, {"width": w, "height": h, "data": fmt.encode_png(img)})
+            if np.shape(img)[:2] != (size, size):
+                raise ValueError(f"{self.path} step {t}: {view} image is {np.shape(img)}, meta says {size}x{size}")
+            self._put(fmt.rgb_topic(view), t, now, {"width": size, "height": size, "data": fmt.encode_png(img)})
         for view, dep in step.depth.items():
             h, w = np.shape(dep)
             self._put(fmt.depth_topic(view), t, now, {"width": w, "height": h, "data": fmt.encode_depth(dep)})

@@ -238,6 +238,34 @@ def test_malformed_message_is_an_issue_at_its_step(tmp_path: Path) -> None:
     assert fmt.ACTION_TOPIC in ep.missing_channels
 
 
+def test_frame_of_the_wrong_size_is_refused_before_decoding(tmp_path: Path) -> None:
+    """A damaged frame claiming a huge size is an issue at its step; the other frames still decode."""
+    path = tmp_path / "big.mcap"
+    meta = _meta(views=("head",))
+    huge = np.zeros((S * 64, S * 64, 3), np.uint8)
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("tandem.Image", "jsonschema", fmt.schema_bytes("tandem.Image"))
+        cid = w.register_channel(fmt.rgb_topic("head"), "msgpack", sid)
+        good = np.full((S, S, 3), 7, np.uint8)
+        for t, img in enumerate((good, huge)):
+            msg = {"t": t, "width": img.shape[1], "height": img.shape[0], "data": fmt.encode_png(img)}
+            w.add_message(cid, t, fmt.pack(msg), t)
+        w.add_metadata(
+            fmt.META_RECORD,
+            {"format_version": "1", "status": "complete", "num_steps": "2", "meta": meta.model_dump_json()},
+        )
+        w.finish()
+    ep = read_episode(path)
+    assert any(f"is {S * 64}x{S * 64}" in i for i in ep.issues)
+    assert (ep.images["head"][0] == 7).all() and not ep.images["head"][1].any()
+    writer = EpisodeWriter(tmp_path / "w.mcap", meta)
+    with pytest.raises(ValueError, match=f"head image is .*meta says {S}x{S}"):
+        writer.write_step(Step(np.zeros(14), np.zeros(14), {"head": huge}, "x"))
+    writer.abort()
+
+
 def test_old_files_without_extras_read_with_empty_extras(tmp_path: Path) -> None:
     steps = [Step(**{**s.__dict__, "extras": {}}) for s in _steps(np.random.default_rng(9))]
     ep = read_episode(_write(tmp_path / "ep.mcap", steps))
