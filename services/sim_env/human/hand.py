@@ -54,11 +54,3 @@ def closure_of(tips: ArrayLike) -> float:
     x = np.asarray(tips, dtype=np.float64).reshape(len(FINGER_ORDER), 3)
     d = CLOSED_TIPS - OPEN_TIPS
     return float(np.clip(np.sum((x - OPEN_TIPS) * d) / np.sum(d * d), 0.0, 1.0))
-
-
-def palm_down(yaw: float, pitch: float = 0.25) -> F64:
-    """(3, 3) wrist orientation: palm down, fingers along world yaw, tilted ``pitch`` rad fingers-down."""
-    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    return rz @ ry
