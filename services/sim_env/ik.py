@@ -3,10 +3,16 @@
 The solver holds a configuration of `assets/arm.xml` alone (base at the origin), so the scene's objects
 never enter the QP, and one arm model serves every mounted arm: targets are given in the arm's base
 frame. Each call warm-starts from the previous solution, which keeps successive solutions on one
-branch of the redundant arm (smooth joint targets for the recorded actions); a light posture task
-toward the home configuration fixes the null space. A soft elbow task pulls the elbow out to the side
-of the arm (like a person's), out of the head camera's line of sight to the table; a last iteration
-without it removes the small tool error that the trade-off leaves.
+branch of the redundant arm (smooth joint targets for the recorded actions).
+
+One mink QP per call: the tool pose is an equality constraint (each step goes exactly to the linearised
+target), and the objective, in the remaining null space, pulls the elbow out to the side of the arm
+(like a person's, out of the head camera's line of sight to the table) plus a light posture term.
+Joint limits are enforced by clamping after the step instead of QP inequalities, and the step is capped,
+so a far or random target moves the arm gradually instead of making it jump. This is about 3x cheaper
+than mink's default soft tasks with configuration limits over several iterations (measured 0.12 vs
+0.44 ms per call), which is what keeps the env within its throughput budget
+(`benchmarks/sim_throughput.py`).
 """
 
 from __future__ import annotations
@@ -30,9 +36,9 @@ class ArmIK:
         home: NDArray[np.float64],
         elbow: NDArray[np.float64],
         *,
-        max_iters: int = 3,
-        pos_tol: float = 5e-4,
-        rot_tol: float = 5e-3,
+        max_iters: int = 2,
+        pos_tol: float = 2e-3,
+        rot_tol: float = 2e-2,
         max_step: float = 0.3,
     ) -> None:
         self.model = mujoco.MjModel.from_xml_path(str(ARM_XML))
@@ -41,15 +47,13 @@ class ArmIK:
         self.pos_tol = pos_tol
         self.rot_tol = rot_tol
         self.max_step = max_step
-        self._frame = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-4)
+        self._frame = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-4)
         self._elbow = mink.FrameTask("link4", "body", position_cost=0.05, orientation_cost=0.0)
         self._elbow.set_target(mink.SE3.from_translation(np.asarray(elbow, dtype=np.float64)))
         self._posture = mink.PostureTask(self.model, cost=1e-3)
-        self._q_home = self._full(np.asarray(home, dtype=np.float64))
-        self._posture.set_target(self._q_home)
-        self._limits = [mink.ConfigurationLimit(self.model)]
-        self._shaped = [self._frame, self._elbow, self._posture]
-        self._exact = [self._frame, self._posture]
+        self._posture.set_target(self._full(np.asarray(home, dtype=np.float64)))
+        self._lo = self.model.jnt_range[:, 0].copy()
+        self._hi = self.model.jnt_range[:, 1].copy()
         self.reset(home)
 
     def _full(self, arm_q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -61,21 +65,37 @@ class ArmIK:
         """Warm start from the measured joints (start of an episode)."""
         self.config.update(self._full(np.asarray(arm_q, dtype=np.float64)))
 
+    def _step(self) -> NDArray[np.float64]:
+        try:
+            return mink.solve_ik(
+                self.config,
+                [self._elbow, self._posture],
+                1.0,
+                "daqp",
+                damping=1e-4,
+                limits=[],
+                constraints=[self._frame],
+            )
+        except mink.NoSolutionFound:
+            # Singular constraint (e.g. arm stretched out): fall back to the tool pose as a soft task.
+            return mink.solve_ik(
+                self.config, [self._frame, self._elbow, self._posture], 1.0, "daqp", damping=1e-3, limits=[]
+            )
+
     def solve(self, target_base: NDArray[np.float64]) -> NDArray[np.float64]:
         """(4, 4) tcp target in the base frame -> (7,) joint targets (best effort if unreachable)."""
         self._frame.set_target(mink.SE3.from_matrix(np.asarray(target_base, dtype=np.float64)))
-        for it in range(self.max_iters):
-            err = self._frame.compute_error(self.config)
-            if np.linalg.norm(err[:3]) < self.pos_tol and np.linalg.norm(err[3:]) < self.rot_tol:
-                break
-            tasks = self._shaped if it == 0 else self._exact
-            # dt = 1: the QP step is the whole correction (a Gauss-Newton step on the pose error).
-            dq = mink.solve_ik(self.config, tasks, 1.0, "daqp", damping=1e-4, limits=self._limits)
-            # A far target (or a random action) must not make the arm jump: cap the joint step.
+        for _ in range(self.max_iters):
+            dq = self._step()
             biggest = np.abs(dq).max()
             if biggest > self.max_step:
                 dq *= self.max_step / biggest
-            self.config.integrate_inplace(dq, 1.0)
+            q = self.config.q.copy()
+            mujoco.mj_integratePos(self.model, q, dq, 1.0)
+            self.config.update(np.clip(q, self._lo, self._hi))
+            err = self._frame.compute_error(self.config)
+            if np.linalg.norm(err[:3]) < self.pos_tol and np.linalg.norm(err[3:]) < self.rot_tol:
+                break
         return self.config.q[:N_ARM_JOINTS].copy()
 
     def tcp_pose(self) -> NDArray[np.float64]:

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from services.sim_env.ik import ARM_XML, N_ARM_JOINTS, ArmIK
 from shared.embodiments import Embodiment, get_embodiment
-from shared.geometry import make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.geometry import make_pose, pose6_to_matrix, quat_to_axis_angle, se3_inverse
 
 F64 = NDArray[np.float64]
 
@@ -115,6 +115,14 @@ def camera_world(data: mujoco.MjData, cam_id: int) -> F64:
     return make_pose(data.cam_xmat[cam_id].reshape(3, 3), data.cam_xpos[cam_id])
 
 
+def pose6(T: F64) -> F64:
+    """`shared.geometry.matrix_to_pose6` of one pose, with MuJoCo's C rotation-to-quaternion (the
+    per-step state needs it for every arm, and the numpy batch version costs ~4x more for one pose)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).ravel())
+    return np.concatenate([T[:3, 3], quat_to_axis_angle(q)])
+
+
 @dataclass(frozen=True)
 class ArmMount:
     side: str
@@ -193,6 +201,9 @@ class BoundArms:
         self.model = model
         self.data = data
         self.head_cam = model.camera(HEAD_CAMERA).id
+        # The head camera hangs on the world body: its pose is fixed for the episode.
+        self._cam: F64 | None = None
+        self._cam_inv: F64 | None = None
         self.arms: list[_ArmHandles] = []
         emb = robot.embodiment
         for i, m in enumerate(robot.mounts):
@@ -224,20 +235,24 @@ class BoundArms:
             self.data.ctrl[arm.ctrl] = q0
             self.data.ctrl[arm.finger_ctrl] = FINGER_TRAVEL
             arm.ik.reset(q0)
+        self._cam = None
 
     def _cam_world(self) -> F64:
-        return camera_world(self.data, self.head_cam)
+        if self._cam is None:
+            self._cam = camera_world(self.data, self.head_cam)
+            self._cam_inv = se3_inverse(self._cam)
+        return self._cam
 
     def _tcp_world(self, arm: _ArmHandles) -> F64:
         return make_pose(self.data.site_xmat[arm.tcp_site].reshape(3, 3), self.data.site_xpos[arm.tcp_site])
 
     def state(self) -> F64:
-        cam_inv = se3_inverse(self._cam_world())
+        self._cam_world()
         out = np.empty(14 * len(self.arms))
         for arm in self.arms:
             block = out[arm.native]
             block[:7] = self.data.qpos[arm.qpos]
-            block[7:13] = matrix_to_pose6(cam_inv @ self._tcp_world(arm))
+            block[7:13] = pose6(self._cam_inv @ self._tcp_world(arm))
             block[13] = np.clip(self.data.qpos[arm.finger_qpos].sum() / (2 * FINGER_TRAVEL), 0.0, 1.0)
         return out
 
@@ -257,14 +272,14 @@ class BoundArms:
         return {arm.side: self._tcp_world(arm) for arm in self.arms}
 
     def action_from_targets(self, targets: Mapping[str, tuple[F64, float]]) -> F64:
-        cam_inv = se3_inverse(self._cam_world())
+        self._cam_world()
         out = np.empty(14 * len(self.arms))
         for arm in self.arms:
             pose, grip = targets[arm.side]
             block = out[arm.native]
             # Joint slots carry the last IK solution; the env replaces them by this step's solution.
             block[:7] = arm.ik.config.q[:7]
-            block[7:13] = matrix_to_pose6(cam_inv @ pose)
+            block[7:13] = pose6(self._cam_inv @ pose)
             block[13] = grip
         return out
 

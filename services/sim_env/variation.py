@@ -2,9 +2,9 @@
 
 A split says which factors leave the training distribution (paper, Experiments: seen vs STG/OCAG/BIG):
 
-- ``seen``: the training distribution. Objects start inside their task's seen boxes (all inside
-  `SEEN_REGION`), in the task's usual spatial relation; colours, sizes and shapes from the seen sets;
-  plain light-wood table; white key light from above.
+- ``seen``: the training distribution. Objects start inside their task's seen boxes (the movable
+  objects' boxes all inside `SEEN_REGION`), in the task's usual spatial relation; colours, sizes and
+  shapes from the seen sets; plain light-wood table; white key light from above.
 - ``stg`` (spatial and topological): every object starts in `WORKSPACE` minus its seen box, and the
   task's spatial relation between its objects is reversed (e.g. the cube to the right of the bin
   instead of the left). The RL experiments use this as "object positions beyond the post-training
@@ -49,7 +49,8 @@ WORKSPACE = Region(x=(0.30, 0.60), y=(-0.26, 0.26))
 """Where any object may start in any split: reachable by every arm and inside the head view."""
 
 SEEN_REGION = Region(x=(0.36, 0.54), y=(-0.18, 0.18))
-"""The post-training (seen) region; every task's seen box lies inside it."""
+"""The post-training (seen) region: every movable object's seen box lies inside it (fixtures such as
+the drawer cabinet may sit further back, still inside `WORKSPACE`)."""
 
 
 def sample_outside(

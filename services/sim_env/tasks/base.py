@@ -99,30 +99,24 @@ class Sim:
         q = self.data.joint(f"{side}/finger_a").qpos[0] + self.data.joint(f"{side}/finger_b").qpos[0]
         return float(q / 0.09)
 
+    def _touching(self, body: str) -> set[int]:
+        """Ids of the geoms in contact with any geom of `body`."""
+        n = self.data.ncon
+        if n == 0:
+            return set()
+        pairs = self.data.contact.geom[:n]
+        owner = self.model.geom_bodyid[pairs]
+        bid = self.model.body(body).id
+        return set(pairs[:, 1][owner[:, 0] == bid].tolist()) | set(pairs[:, 0][owner[:, 1] == bid].tolist())
+
     def finger_contacts(self, body: str) -> set[str]:
         """Sides whose finger pads touch any geom of `body`."""
-        bid = self.model.body(body).id
-        out: set[str] = set()
-        geom_body = self.model.geom_bodyid
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = c.geom1, c.geom2
-            for a, b in ((g1, g2), (g2, g1)):
-                if geom_body[b] == bid:
-                    for side, pads in self._finger_geoms.items():
-                        if a in pads:
-                            out.add(side)
-        return out
+        touched = self._touching(body)
+        return {side for side, pads in self._finger_geoms.items() if pads & touched}
 
     def grasped(self, body: str, side: str | None = None) -> bool:
         """Both pads of one hand (or of `side`) touch `body`."""
-        bid = self.model.body(body).id
-        geom_body = self.model.geom_bodyid
-        touched: set[int] = set()
-        for c in self.data.contact[: self.data.ncon]:
-            if geom_body[c.geom1] == bid:
-                touched.add(c.geom2)
-            elif geom_body[c.geom2] == bid:
-                touched.add(c.geom1)
+        touched = self._touching(body)
         sides = (side,) if side else tuple(self._finger_geoms)
         return any(self._finger_geoms[s] <= touched for s in sides)
 
