@@ -24,7 +24,6 @@ from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
 import numpy as np
-import safetensors
 import safetensors.numpy
 
 BUNDLE_FORMAT = "tandem.bundle/1"
@@ -212,41 +211,60 @@ def bundle(directory: Path) -> bytes:
     return bundle_files(files)
 
 
-def _bundle_metadata(blob: bytes) -> dict[str, str]:
-    # The safetensors header: little-endian u64 length, then JSON whose "__metadata__" holds string pairs.
+def _bundle_header(blob: bytes) -> tuple[dict[str, object], dict[str, str], int]:
+    """(tensor entries, metadata, offset of the data section) of a bundle's safetensors header."""
+    # The safetensors layout: little-endian u64 header length, the JSON header, then the tensor bytes.
     if len(blob) < 8:
         raise BundleError(f"a {len(blob)}-byte blob is not a safetensors bundle")
     (n,) = struct.unpack("<Q", blob[:8])
     if n > len(blob) - 8:
         raise BundleError(f"safetensors header of {n} bytes overruns the {len(blob)}-byte blob")
     try:
-        header = json.loads(blob[8 : 8 + n])
+        header = json.loads(bytes(blob[8 : 8 + n]))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BundleError(f"safetensors header is not JSON: {exc}") from None
-    metadata = header.get("__metadata__") if isinstance(header, dict) else None
+    metadata = header.pop("__metadata__", None) if isinstance(header, dict) else None
     if not isinstance(metadata, dict) or metadata.get("format") != BUNDLE_FORMAT:
         raise BundleError(f"not a {BUNDLE_FORMAT} blob (metadata 'format' missing or different)")
-    return metadata
+    return header, metadata, 8 + n
 
 
-def read_bundle(blob: bytes) -> dict[str, bytes]:
-    """Unpack a bundle in memory: ``{relative path: bytes}``, each file checked against the bundle's index."""
-    metadata = _bundle_metadata(blob)
+def _tensor_bytes(blob: memoryview, entry: object, start: int, rel: str) -> bytes:
+    if not isinstance(entry, dict) or entry.get("dtype") != "U8":
+        raise BundleError(f"{rel}: not stored as a uint8 tensor")
+    offsets = entry.get("data_offsets")
+    if not (isinstance(offsets, list) and len(offsets) == 2 and all(isinstance(o, int) for o in offsets)):
+        raise BundleError(f"{rel}: bad data_offsets {offsets!r}")
+    begin, end = start + offsets[0], start + offsets[1]
+    if not start <= begin <= end <= len(blob):
+        raise BundleError(f"{rel}: data_offsets {offsets} outside the blob")
+    return bytes(blob[begin:end])
+
+
+def read_bundle(blob: bytes, *, check_files: bool = True) -> dict[str, bytes]:
+    """Unpack a bundle in memory: ``{relative path: bytes}`` (one copy of each file).
+
+    Each file's size is checked against the bundle's index, and its sha256 too unless `check_files` is
+    False (for a blob already verified as a whole against a signed manifest, where it would hash twice).
+    """
+    header, metadata, start = _bundle_header(blob)
+    view = memoryview(blob)
     try:
-        tensors = {name: bytes(t["data"]) for name, t in safetensors.deserialize(blob)}
         index = json.loads(metadata["files"])
-    except (safetensors.SafetensorError, KeyError, json.JSONDecodeError) as exc:
-        raise BundleError(f"corrupt bundle: {exc}") from None
+    except (KeyError, json.JSONDecodeError) as exc:
+        raise BundleError(f"corrupt bundle index: {exc}") from None
     files: dict[str, bytes] = {}
     for entry in index:
         rel = str(entry["path"])
-        path = _bundle_path(rel)
-        key = (_JSON_PREFIX if path.suffix == ".json" else _TENSOR_PREFIX) + rel
-        source = metadata if path.suffix == ".json" else tensors
-        if key not in source:
-            raise BundleError(f"bundle lists {rel} but does not hold it")
-        data = source[key].encode("utf-8") if path.suffix == ".json" else source[key]
-        if len(data) != entry["size"] or hashlib.sha256(data).hexdigest() != entry["sha256"]:
+        if _bundle_path(rel).suffix == ".json":
+            if _JSON_PREFIX + rel not in metadata:
+                raise BundleError(f"bundle lists {rel} but does not hold it")
+            data = metadata[_JSON_PREFIX + rel].encode("utf-8")
+        else:
+            if _TENSOR_PREFIX + rel not in header:
+                raise BundleError(f"bundle lists {rel} but does not hold it")
+            data = _tensor_bytes(view, header[_TENSOR_PREFIX + rel], start, rel)
+        if len(data) != entry["size"] or (check_files and hashlib.sha256(data).hexdigest() != entry["sha256"]):
             raise BundleError(f"{rel}: contents do not match the bundle's index")
         files[rel] = data
     return files

@@ -286,7 +286,7 @@ class WeightFollower:
         m, size = ann.manifest, ann.manifest.size
         if ann.chunks != -(-size // ann.chunk_size):
             raise FetchError(f"{ann.chunks} chunks of {ann.chunk_size} bytes cannot hold {size} bytes")
-        buf = bytearray(size)
+        parts: list[bytes] = [b""] * ann.chunks
         in_flight: deque[tuple[int, int, zenoh.Handler]] = deque()
         next_chunk = done = 0
         while done < ann.chunks:
@@ -304,14 +304,19 @@ class WeightFollower:
                     raise FetchError(f"chunk {index}/{ann.chunks} of {m.sha256[:12]}: {error}")
                 in_flight.appendleft((index, attempt + 1, self._request(m.sha256, index)))
                 continue
-            buf[start : start + expected] = data
+            parts[index] = data
             done += 1
             if self._on_progress is not None:
                 self._on_progress(m, done, ann.chunks)
-        return bytes(buf)
+        return b"".join(parts)
 
     def _request(self, sha256: str, index: int) -> zenoh.Handler:
-        return self._session.get(keys.weights_blob(sha256, index), timeout=self.config.chunk_timeout_s)
+        # BLOCK (get's default, stated so it stays): a dropped chunk request would cost a whole chunk timeout.
+        return self._session.get(
+            keys.weights_blob(sha256, index),
+            timeout=self.config.chunk_timeout_s,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
     # Bookkeeping ------------------------------------------------------------------------------------------
 

@@ -13,10 +13,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, status
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Path, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, Field, SecretStr
+from pydantic import BaseModel, SecretStr
 
 from services.central_learner.publisher import WeightPublisher
 from services.central_learner.registry import CurrentPointer, RegistryError, Rejection, UnknownVersionError
@@ -53,14 +53,6 @@ class Versions(BaseModel):
     rejections: dict[int, Rejection]
 
 
-class RejectBody(BaseModel):
-    reason: str = Field(min_length=1, max_length=2000)
-
-
-class RollbackBody(BaseModel):
-    version: int = Field(ge=1)
-
-
 router = APIRouter(prefix="/admin/weights", tags=["weights"], dependencies=[Depends(require_admin)])
 
 
@@ -88,7 +80,9 @@ def list_versions(publisher: PublisherDep) -> Versions:
     status_code=status.HTTP_201_CREATED,
     openapi_extra={"requestBody": {"content": {"application/octet-stream": {"schema": {"type": "string"}}}}},
 )
-async def upload_candidate(request: Request, publisher: PublisherDep, notes: str = "") -> WeightManifest:
+async def upload_candidate(
+    request: Request, publisher: PublisherDep, notes: Annotated[str, Query(max_length=2000)] = ""
+) -> WeightManifest:
     """The request body is the weight blob (e.g. a `shared.artifacts.bundle`); it becomes a candidate."""
     limit: int = request.app.state.max_upload_bytes
     declared = request.headers.get("content-length")
@@ -102,26 +96,34 @@ async def upload_candidate(request: Request, publisher: PublisherDep, notes: str
     if not body:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "body: an empty weight blob")
     with _http_errors():
-        return await run_in_threadpool(publisher.add_candidate, bytes(body), data=DataSummary(notes=notes))
+        return await run_in_threadpool(publisher.add_candidate, memoryview(body), data=DataSummary(notes=notes))
+
+
+# Routes take path and query parameters only: FastAPI reads a declared body before it runs dependencies, so
+# a body would be parsed (and a bad one answered with 422) before the token is checked.
+Version = Annotated[int, Path(ge=1)]
 
 
 @router.post("/{version}/publish")
-def publish_version(version: int, publisher: PublisherDep) -> CurrentPointer:
+def publish_version(version: Version, publisher: PublisherDep) -> CurrentPointer:
     with _http_errors():
         publisher.publish(version)
     return _current(publisher)
 
 
 @router.post("/{version}/reject")
-def reject_version(version: int, body: RejectBody, publisher: PublisherDep) -> WeightManifest:
+def reject_version(
+    version: Version, publisher: PublisherDep, reason: Annotated[str, Query(min_length=1, max_length=2000)]
+) -> WeightManifest:
     with _http_errors():
-        return publisher.reject(version, body.reason)
+        return publisher.reject(version, reason)
 
 
-@router.post("/rollback")
-def rollback(body: RollbackBody, publisher: PublisherDep) -> CurrentPointer:
+@router.post("/{version}/rollback")
+def rollback(version: Version, publisher: PublisherDep) -> CurrentPointer:
+    """Make an older (superseded) version current again, announced with a new, higher sequence number."""
     with _http_errors():
-        publisher.rollback(body.version)
+        publisher.rollback(version)
     return _current(publisher)
 
 

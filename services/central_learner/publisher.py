@@ -19,6 +19,7 @@ import threading
 from typing import Literal
 
 import zenoh
+from prometheus_client import Counter as PromCounter
 
 from services.central_learner.registry import CurrentPointer, WeightRegistry
 from shared import codec, keys
@@ -30,6 +31,8 @@ from shared.transport import publish
 log = logging.getLogger(__name__)
 
 _SERVABLE = ("published", "superseded")
+
+BYTES_SERVED = PromCounter("tandem_weight_bytes_served", "Weight-blob bytes served in chunks, by lineage", ["lineage"])
 
 
 class WeightPublisher:
@@ -66,6 +69,9 @@ class WeightPublisher:
         self._servable: set[str] = set()
         self._current: WeightAnnouncement | None = None
         self._queryables: list[zenoh.Queryable] = []
+        self._served_lock = threading.Lock()
+        self.served_bytes = 0
+        """blob bytes served in chunks since this publisher was created"""
 
     def start(self) -> WeightAnnouncement | None:
         """Clean up after a crash, start serving, and re-announce the current version (if any)."""
@@ -104,7 +110,7 @@ class WeightPublisher:
 
     def add_candidate(
         self,
-        blob: bytes,
+        blob: bytes | memoryview,
         *,
         parent: int | None = None,
         data: DataSummary | None = None,
@@ -191,3 +197,6 @@ class WeightPublisher:
             query.reply_err(f"blob {sha} has no chunk {index}".encode())
             return
         query.reply(query.key_expr, data)
+        with self._served_lock:
+            self.served_bytes += len(data)
+        BYTES_SERVED.labels(self.name).inc(len(data))

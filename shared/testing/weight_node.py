@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--store", type=Path, help="shared artifact store to read blobs from first")
     parser.add_argument("--resync-s", type=float, default=None, help="re-ask for the current version this often")
     parser.add_argument("--chunk-timeout-s", type=float, default=5.0)
+    parser.add_argument("--window", type=int, default=FollowerConfig.window, help="chunk requests in flight")
     args = parser.parse_args(argv)
 
     key = os.environ.get("TANDEM_MANIFEST_KEY", "").encode()
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def load(manifest: WeightManifest, blob: bytes) -> None:
         arrays = {}
-        for rel, data in read_bundle(blob).items():
+        for rel, data in read_bundle(blob, check_files=False).items():  # the follower checked the whole blob
             if rel.endswith(".safetensors"):
                 arrays.update({f"{rel}:{k}": v for k, v in safetensors.numpy.load(data).items()})
         tensors[manifest.sha256] = len(arrays)
@@ -99,7 +100,9 @@ def main(argv: list[str] | None = None) -> None:
         key,
         load,
         store=None if args.store is None else ArtifactStore(args.store),
-        config=FollowerConfig(chunk_timeout_s=args.chunk_timeout_s, resync_interval_s=args.resync_s),
+        config=FollowerConfig(
+            window=args.window, chunk_timeout_s=args.chunk_timeout_s, resync_interval_s=args.resync_s
+        ),
         on_loaded=loaded,
         on_failure=lambda outcome, message: events.write("failure", outcome=outcome, message=message),
         name=f"node-{os.getpid()}",

@@ -64,8 +64,10 @@ def test_without_the_token_every_route_is_401_and_nothing_changes(world: SyncWor
         ("GET", "/admin/weights", {}),
         ("POST", "/admin/weights/candidates", {"content": world.blob(1000, seed=4)}),
         ("POST", "/admin/weights/3/publish", {}),
-        ("POST", "/admin/weights/3/reject", {"json": {"reason": "bad"}}),
-        ("POST", "/admin/weights/rollback", {"json": {"version": 1}}),
+        ("POST", "/admin/weights/3/reject", {"params": {"reason": "bad"}}),
+        ("POST", "/admin/weights/1/rollback", {}),
+        ("POST", "/admin/weights/0/rollback", {}),  # invalid too: still 401, not 422
+        ("POST", "/admin/weights/3/reject", {}),
     ]
     for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}):
         for method, url, kw in calls:
@@ -90,9 +92,9 @@ def test_upload_publish_reject_rollback_and_list(world: SyncWorld, serve: Serve)
     http.post("/admin/weights/candidates", content=world.blob(2000, seed=2), headers=AUTH)
     assert http.post("/admin/weights/2/publish", headers=AUTH).json()["version"] == 2
     http.post("/admin/weights/candidates", content=world.blob(2000, seed=3), headers=AUTH)
-    r = http.post("/admin/weights/3/reject", json={"reason": "worse on held-out seeds"}, headers=AUTH)
+    r = http.post("/admin/weights/3/reject", params={"reason": "worse on held-out seeds"}, headers=AUTH)
     assert r.status_code == 200 and r.json()["status"] == "rejected"
-    r = http.post("/admin/weights/rollback", json={"version": 1}, headers=AUTH)
+    r = http.post("/admin/weights/1/rollback", headers=AUTH)
     assert r.status_code == 200 and r.json() | {"at": None} == {
         "name": "vlwa", "version": 1, "sequence": 3, "reason": "rollback", "at": None,
     }  # fmt: skip
@@ -106,8 +108,9 @@ def test_upload_publish_reject_rollback_and_list(world: SyncWorld, serve: Serve)
     before = _state(world)
     assert http.post("/admin/weights/3/publish", headers=AUTH).status_code == 409
     assert http.post("/admin/weights/9/publish", headers=AUTH).status_code == 404
-    assert http.post("/admin/weights/rollback", json={"version": 3}, headers=AUTH).status_code == 409
-    assert http.post("/admin/weights/rollback", json={"version": 0}, headers=AUTH).status_code == 422
+    assert http.post("/admin/weights/3/rollback", headers=AUTH).status_code == 409
+    assert http.post("/admin/weights/0/rollback", headers=AUTH).status_code == 422
+    assert http.post("/admin/weights/2/reject", headers=AUTH).status_code == 422  # no reason
     assert http.post("/admin/weights/candidates", content=b"", headers=AUTH).status_code == 422
     assert _state(world) == before
 

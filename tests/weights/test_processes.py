@@ -44,7 +44,7 @@ def test_versions_reach_a_node_process_and_a_rollback_follows(
         loaded = n.wait_loaded(version=v, sequence=v)
         assert (loaded["sha256"], loaded["via"], loaded["source"]) == (_sha(blob), "announce", "zenoh")
         assert loaded["tensors"] == 1
-    r = svc.http.post("/admin/weights/rollback", json={"version": 1})
+    r = svc.http.post("/admin/weights/1/rollback")
     assert r.status_code == 200 and r.json()["sequence"] == 3
     back = n.wait_loaded(version=1, sequence=3)
     assert back["reason"] == "rollback" and back["sha256"] == _sha(blobs[1])
@@ -187,7 +187,7 @@ def test_admin_routes_refuse_a_missing_token_on_the_service(
     before = svc.versions()
     anonymous = httpx.Client(base_url=str(svc.http.base_url), timeout=10)
     assert anonymous.post("/admin/weights/candidates", content=make_blob(1000, seed=2)).status_code == 401
-    assert anonymous.post("/admin/weights/rollback", json={"version": 1}).status_code == 401
+    assert anonymous.post("/admin/weights/1/rollback").status_code == 401
     assert anonymous.post("/admin/weights/1/publish").status_code == 401
     anonymous.close()
     assert svc.versions() == before
