@@ -7,6 +7,7 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
+from shared.images import DEFAULT_MAX_PIXELS
 from shared.settings import SecretSettings, ZenohSettings, load_secrets
 
 
@@ -20,6 +21,37 @@ class InferenceSettings(BaseSettings):
     port: int = Field(8000, ge=1, le=65535, description="HTTP port")
     checkpoint: Path | None = Field(None, description="policy directory to serve at start (else random init)")
     log_level: str = Field("INFO", description="logging level")
+    access_log: bool = Field(False, description="log every HTTP request (costs CPU at high request rates)")
+    max_batch: int = Field(32, ge=1, le=1024, description="most requests run as one policy batch")
+    max_wait_ms: float = Field(
+        4.0, ge=0.0, le=1000.0, description="longest a batch waits for the clients seen in the previous one"
+    )
+    max_body_bytes: int = Field(8 << 20, ge=1024, description="largest POST /act body (bigger ones get 413)")
+    max_image_pixels: int = Field(
+        DEFAULT_MAX_PIXELS, ge=1, description="images claiming more pixels are refused before decoding"
+    )
+    decode_threads: int = Field(2, ge=1, le=64, description="threads that decode PNG/JPEG images")
+    random_seed: int = Field(0, ge=0, description="seed of the random-init policy served as version 0")
+    startup_wait_s: float = Field(
+        60.0,
+        ge=0.0,
+        description="at start, how long to wait for the currently announced version before serving the start-up "
+        "policy (a restarted node never serves stale weights while the current ones are on their way)",
+    )
+    heartbeat_interval_s: float = Field(2.0, gt=0, description="seconds between heartbeats")
+    weights_resync_s: float | None = Field(
+        30.0, gt=0, description="re-ask for the current weight announcement this often (catch-up after a miss)"
+    )
+    chunk_timeout_s: float = Field(10.0, gt=0, description="how long one weight-blob chunk request may take")
+    artifact_dir: Path | None = Field(
+        None, description="shared artifact store to read weight blobs from first (else fetched over Zenoh)"
+    )
+    work_dir: Path | None = Field(None, description="where announced checkpoints are unpacked (default: temp)")
+    public_url: str | None = Field(None, description="URL announced in heartbeats (default http://host:port)")
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
     # Never on the command line (it would show in `ps`): environment or TANDEM_SECRETS_FILE only.
     secrets: CliSuppress[SecretSettings] = Field(default_factory=load_secrets)
+
+    @property
+    def url(self) -> str:
+        return self.public_url or f"http://{self.host}:{self.port}"

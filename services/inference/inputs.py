@@ -1,0 +1,63 @@
+"""A validated wire `ActRequest` -> a `Job` for the policy: images decoded, the rest checked against what is served.
+
+The schema (`shared.schemas.act`) already checks embodiment, state length and views; what needs the
+served model (image size, which adapters exist and fit) or real decoding is checked here, and every
+refusal is a 4xx naming the field.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.inference.errors import ActError
+from services.inference.frames import rigid_transform_error
+from services.inference.serving import Adapter, Job, Served, adapter_mismatch
+from shared.images import ImageDecodeError, decode_image
+from shared.schemas.act import ActRequest
+from shared.vlwa import ActRequest as PolicyRequest
+
+
+def needs_decoding(request: ActRequest) -> bool:
+    """True when an image is compressed (worth a thread); raw pixels are a copy."""
+    return any(img.format != "raw" for img in request.images.values())
+
+
+def decode_views(request: ActRequest, size: int, max_pixels: int) -> dict[str, NDArray[np.uint8]]:
+    views = {}
+    for name, payload in request.images.items():
+        try:
+            views[name] = decode_image(payload, expected=(size, size), max_pixels=max_pixels)
+        except ImageDecodeError as exc:
+            raise ActError(422, "bad_image", f"images.{name}: {exc}", field=f"images.{name}") from None
+    return views
+
+
+def make_job(
+    request: ActRequest, views: dict[str, NDArray[np.uint8]], served: Served, adapters: Mapping[str, Adapter]
+) -> Job:
+    camera_world = None
+    if request.camera_world is not None:
+        camera_world = np.asarray(request.camera_world, dtype=np.float64)
+        problem = rigid_transform_error(camera_world)
+        if problem is not None:
+            raise ActError(422, "invalid_request", f"camera_world: {problem}", field="camera_world")
+    name = request.residual_adapter
+    if name is not None:
+        adapter = adapters.get(name)
+        if adapter is None:
+            raise ActError(
+                422, "unknown_adapter", f"residual_adapter: no adapter {name!r}; known: {sorted(adapters)}",
+                field="residual_adapter",
+            )  # fmt: skip
+        problem = adapter_mismatch(adapter, served)
+        if problem is not None:
+            raise ActError(409, "adapter_mismatch", f"residual_adapter: {name!r}: {problem}", field="residual_adapter")
+    return Job(
+        PolicyRequest(views, request.instruction, np.asarray(request.state, dtype=np.float64), request.embodiment),
+        seed=request.seed,
+        adapter=name,
+        camera_world=camera_world,
+    )

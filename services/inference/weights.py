@@ -1,0 +1,119 @@
+"""Versioned weights into the model slot: the start-up policy, announced VLWA versions, residual adapters.
+
+`WeightFollower` (shared.weight_sync) does the fetching and all the checks (signatures, sequence, sha256)
+on its own worker thread and hands over verified bytes. Here they are unpacked and loaded into a
+standby policy, smoke-tested on one dummy request, and only then swapped in (between batches, see
+`serving`). Anything that fails on the way leaves the current version serving; the follower counts
+and logs it, and `on_failure` counts it in this app's metrics too.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from services.inference.metrics import Metrics
+from services.inference.serving import Adapter, ModelSlot, Served
+from shared.artifacts import unbundle
+from shared.embodiments import EMBODIMENTS
+from shared.residual import from_blob
+from shared.schemas.manifest import WeightManifest
+from shared.vlwa import ActRequest as PolicyRequest
+from shared.vlwa import VLWAPolicy
+from shared.weight_sync import Loaded
+
+log = logging.getLogger(__name__)
+
+Kind = Literal["vlwa", "residual"]
+
+
+def smoke_test(policy: VLWAPolicy) -> None:
+    """One chunk per embodiment on blank views; raises unless every output is finite and of the right shape."""
+    size = policy.config.vlm.vision.image_size
+    blank = np.zeros((size, size, 3), np.uint8)
+    requests = [
+        PolicyRequest(dict.fromkeys(emb.views, blank), "smoke test", np.zeros(emb.native_dim), name)
+        for name, emb in EMBODIMENTS.items()
+    ]
+    for req, res in zip(requests, policy.act_batch(requests), strict=True):
+        H, d = policy.config.expert.horizon, EMBODIMENTS[req.embodiment].native_dim
+        if res.native.shape != (H, d) or not (np.isfinite(res.native).all() and np.isfinite(res.canonical).all()):
+            raise ValueError(f"smoke test: {req.embodiment} chunk is not finite ({H}, {d})")
+
+
+def startup_policy(checkpoint: Path | None, seed: int) -> Served:
+    """The policy served before any announcement: `checkpoint`, else a random init of the same architecture."""
+    if checkpoint is None:
+        return Served(VLWAPolicy.random_init(seed=seed), 0, "random_init", time.time())
+    policy = VLWAPolicy.load(checkpoint)
+    smoke_test(policy)
+    # A trainer's checkpoint names its version; anything that is not a number counts as version 0.
+    label = policy.info.version
+    return Served(policy, int(label) if label.isdigit() else 0, "checkpoint", time.time())
+
+
+class WeightIntake:
+    """The follower callbacks of one app: VLWA versions and residual adapters into `slot`."""
+
+    def __init__(self, slot: ModelSlot, metrics: Metrics, work_dir: Path | None = None) -> None:
+        self.slot = slot
+        self.metrics = metrics
+        self.work_dir = work_dir
+        self.failures: list[str] = []
+        self._lock = threading.Lock()
+        self._events = threading.Condition(self._lock)
+        self._settled: Counter[str] = Counter()  # announcements loaded or failed, for the start-up wait
+
+    def load_vlwa(self, manifest: WeightManifest, blob: bytes) -> None:
+        t0 = time.perf_counter()
+        if self.work_dir is not None:
+            self.work_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=f"vlwa-v{manifest.version}-", dir=self.work_dir) as d:
+            unbundle(blob, Path(d))
+            policy = VLWAPolicy.load(Path(d))  # reads everything into memory; the directory can go
+        smoke_test(policy)
+        previous = self.slot.serve(Served(policy, manifest.version, "announced", time.time(), manifest))
+        self.metrics.served_version.set(manifest.version)
+        self.metrics.swaps.labels("vlwa").inc()
+        log.info(
+            "serving VLWA v%d (was v%s), loaded in %.0f ms",
+            manifest.version, None if previous is None else previous.version, (time.perf_counter() - t0) * 1000,
+        )  # fmt: skip
+
+    def load_adapter(self, manifest: WeightManifest, blob: bytes) -> None:
+        actor = from_blob(blob)
+        self.slot.add_adapter(manifest.name, Adapter(actor, manifest.version, manifest.trained_against, time.time()))
+        self.metrics.swaps.labels("residual").inc()
+        log.info("residual adapter %s v%d loaded", manifest.name, manifest.version)
+
+    def on_loaded(self, loaded: Loaded) -> None:
+        self._settle(loaded.manifest.kind)
+
+    def on_failure(self, kind: Kind) -> Callable[[str, str], None]:
+        """The follower's `on_failure` for lineages of `kind`."""
+
+        def failed(outcome: str, message: str) -> None:
+            self.metrics.weight_failures.labels(kind, outcome).inc()
+            with self._lock:
+                self.failures = [*self.failures[-9:], f"{kind}: {outcome}: {message}"]
+            self._settle(kind)
+
+        return failed
+
+    def _settle(self, kind: Kind) -> None:
+        with self._events:
+            self._settled[kind] += 1
+            self._events.notify_all()
+
+    def wait_settled(self, kind: Kind, timeout_s: float) -> bool:
+        """Wait until an announcement of `kind` has been loaded or has failed."""
+        with self._events:
+            return self._events.wait_for(lambda: self._settled[kind] > 0, timeout_s)
