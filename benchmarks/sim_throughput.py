@@ -1,13 +1,15 @@
 """Simulation throughput: TandemEnv control steps per second against the floor of raw physics + rendering.
 
-For each env, one expert episode is recorded (native actions and the controls they produced). Then,
-alternating in the same process, the same episode is timed twice:
+For each env, one expert episode is recorded (native actions and the controls they produced). Then the
+same episode is replayed twice in lock step (env step k, then floor step k, so that both see the same
+load on a shared machine):
 
 - env: ``env.step(action)`` for every recorded action (IK, substeps, renders, subtask checks, obs/info);
 - floor: the same compiled model from the same initial state, ``data.ctrl = recorded controls``,
   ``mj_step`` x the same substeps and the same multi-view RGB + depth render, nothing else.
 
-Overhead = env time / floor time - 1 (target <= 25%). Medians over rounds, since the machine is shared.
+Overhead = env time / floor time - 1 (target <= 25%), from wall time and from process CPU time.
+Medians over rounds.
 For reference it also times ``mujoco.Renderer`` doing the same views (RGB and depth, one camera at a
 time) and the expert's own cost (what data generation pays on top of the env).
 
@@ -29,7 +31,6 @@ import numpy as np
 
 from services.sim_env import make_env
 from services.sim_env.env import TandemEnv
-from services.sim_env.render import MultiViewRenderer
 
 DEFAULT_ENVS = ("arm7:cube_in_bin", "biarm:cube_in_bin", "arm7:peg_in_hole", "arm7:drawer_stow")
 
@@ -51,28 +52,32 @@ def record(env: TandemEnv, seed: int) -> tuple[list[np.ndarray], list[np.ndarray
     return actions, ctrls, expert_time / len(actions)
 
 
-def time_env(env: TandemEnv, seed: int, actions: list[np.ndarray]) -> float:
-    env.reset(options={"variation_seed": seed})
-    t = time.perf_counter()
-    for a in actions:
-        env.step(a)
-    return (time.perf_counter() - t) / len(actions)
+def time_lockstep(
+    env: TandemEnv, seed: int, actions: list[np.ndarray], ctrls: list[np.ndarray]
+) -> tuple[float, float, float, float]:
+    """Env step k, then floor step k, for every k (both see the same machine load). The floor renders
+    its own copy of the simulation with the env's renderer (same GL context, same cameras and sizes).
 
-
-def time_floor(
-    env: TandemEnv, seed: int, ctrls: list[np.ndarray], renderer: MultiViewRenderer, cams: list[int]
-) -> float:
+    Returns (env wall, floor wall, env cpu, floor cpu) seconds per step; cpu is this process's CPU
+    time (renderer threads included), which a busy shared machine disturbs less than wall time.
+    """
     env.reset(options={"variation_seed": seed})
     model = env.model
     data = mujoco.MjData(model)
     mujoco.mj_copyData(data, model, env.data)
-    renderer.bind(model, cams)
-    t = time.perf_counter()
-    for c in ctrls:
+    renderer = env._renderer
+    ew = fw = ec = fc = 0.0
+    for a, c in zip(actions, ctrls, strict=True):
+        w0, c0 = time.perf_counter(), time.process_time()
+        env.step(a)
+        w1, c1 = time.perf_counter(), time.process_time()
         data.ctrl[:] = c
         mujoco.mj_step(model, data, env.n_substeps)
         renderer.render(data)
-    return (time.perf_counter() - t) / len(ctrls)
+        w2, c2 = time.perf_counter(), time.process_time()
+        ew, fw, ec, fc = ew + w1 - w0, fw + w2 - w1, ec + c1 - c0, fc + c2 - c1
+    n = len(actions)
+    return ew / n, fw / n, ec / n, fc / n
 
 
 def time_reference_renderer(env: TandemEnv, cams: list[int], n: int = 50) -> float:
@@ -101,8 +106,8 @@ def main() -> None:
     args = parser.parse_args()
 
     header = (
-        f"{'env':<22} {'views':>5} {'substeps':>8} {'steps':>5} {'env steps/s':>11} {'floor steps/s':>13} "
-        f"{'overhead':>8} {'expert ms':>9} {'mj.Renderer ms':>14} {'our render ms':>13}"
+        f"{'env':<20} {'views':>5} {'substeps':>8} {'steps':>5} {'env steps/s':>11} {'floor steps/s':>13} "
+        f"{'overhead':>8} {'cpu overhead':>12} {'expert ms':>9} {'mj.Renderer ms':>14} {'our render ms':>13}"
     )
     print(header)
     print("-" * len(header))
@@ -111,24 +116,19 @@ def main() -> None:
         env = make_env(emb, task, image_size=args.image_size)
         actions, ctrls, expert_s = record(env, args.seed)
         cams = [env._cam_ids[v] for v in env._present]
-        floor_renderer = MultiViewRenderer(args.image_size, len(cams))
-        env_t, floor_t = [], []
-        for _ in range(args.rounds):
-            env_t.append(time_env(env, args.seed, actions))
-            floor_t.append(time_floor(env, args.seed, ctrls, floor_renderer, cams))
-        e, f = statistics.median(env_t), statistics.median(floor_t)
+        rounds = [time_lockstep(env, args.seed, actions, ctrls) for _ in range(args.rounds)]
+        e, f, ec, fc = (statistics.median(r[i] for r in rounds) for i in range(4))
         env.reset(options={"variation_seed": args.seed})
         ref = time_reference_renderer(env, cams)
-        floor_renderer.bind(env.model, cams)
         t = time.perf_counter()
         for _ in range(50):
-            floor_renderer.render(env.data)
+            env._renderer.render(env.data)
         ours = (time.perf_counter() - t) / 50
         print(
-            f"{spec:<22} {len(cams):>5} {env.n_substeps:>8} {len(actions):>5} {1 / e:>11.1f} {1 / f:>13.1f} "
-            f"{100 * (e / f - 1):>7.1f}% {1e3 * expert_s:>9.2f} {1e3 * ref:>14.2f} {1e3 * ours:>13.2f}"
+            f"{spec:<20} {len(cams):>5} {env.n_substeps:>8} {len(actions):>5} {1 / e:>11.1f} {1 / f:>13.1f} "
+            f"{100 * (e / f - 1):>7.1f}% {100 * (ec / fc - 1):>11.1f}% {1e3 * expert_s:>9.2f} {1e3 * ref:>14.2f} "
+            f"{1e3 * ours:>13.2f}"
         )
-        floor_renderer.close()
         env.close()
     print(
         f"\n{args.image_size}x{args.image_size} views; medians of {args.rounds} alternating rounds; "

@@ -127,12 +127,15 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
         self.model.opt.timestep = self.physics_dt
         self.data = mujoco.MjData(self.model)
         self._cam_ids = {v: self.model.camera(self.robot.views[v]).id for v in self._present}
+        # Cameras fixed to the world (the robots' head camera) keep one pose for the whole episode.
+        self._fixed_cams = {v: c for v, c in self._cam_ids.items() if self.model.cam_bodyid[c] == 0}
         self._renderer.bind(self.model, [self._cam_ids[v] for v in self._present])
         self.bound_robot: BoundRobot = self.robot.bind(self.model, self.data)
         self.bound_robot.reset(self.variation.joint_offsets)
         mujoco.mj_forward(self.model, self.data)
         mujoco.mj_step(self.model, self.data, SETTLE_STEPS)
         self.sim = Sim(self.model, self.data)
+        self._fixed_cam_world = {v: camera_world(self.data, c) for v, c in self._fixed_cams.items()}
         self._start = {name: self.sim.body_pos(name) for name in self.task_impl.objects}
         self._done = [False] * len(self.task.subtasks)
         self.steps = 0
@@ -202,7 +205,8 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
                 i = self._present.index(v)
                 obs[v] = rgb[i]
                 depths[v] = depth[i]
-                cams[v] = camera_world(self.data, self._cam_ids[v])
+                fixed = self._fixed_cam_world.get(v)
+                cams[v] = fixed.copy() if fixed is not None else camera_world(self.data, self._cam_ids[v])
             else:
                 obs[v] = np.zeros((s, s, 3), np.uint8)
                 depths[v] = None

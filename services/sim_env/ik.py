@@ -1,23 +1,35 @@
-"""Differential inverse kinematics for one arm, with mink, on the arm's own kinematic model.
+"""Differential inverse kinematics for one arm, on the arm's own kinematic model.
 
-The solver holds a configuration of `assets/arm.xml` alone (base at the origin), so the scene's objects
-never enter the QP, and one arm model serves every mounted arm: targets are given in the arm's base
-frame. Each call warm-starts from the previous solution, which keeps successive solutions on one
-branch of the redundant arm (smooth joint targets for the recorded actions).
+The solver holds a copy of `assets/arm.xml` alone (base at the origin), so the scene's objects never
+enter it, and one arm model serves every mounted arm: targets are given in the arm's base frame. Each
+call warm-starts from the previous solution, which keeps successive solutions on one branch of the
+redundant arm (smooth joint targets for the recorded actions).
 
-One mink QP per call: the tool pose is an equality constraint (each step goes exactly to the linearised
-target), and the objective, in the remaining null space, pulls the elbow out to the side of the arm
-(like a person's, out of the head camera's line of sight to the table) plus a light posture term.
-Joint limits are enforced by clamping after the step instead of QP inequalities, and the step is capped,
-so a far or random target moves the arm gradually instead of making it jump. This is about 3x cheaper
-than mink's default soft tasks with configuration limits over several iterations (measured 0.12 vs
-0.44 ms per call), which is what keeps the env within its throughput budget
-(`benchmarks/sim_throughput.py`).
+Each iteration solves one equality-constrained least-squares problem:
+
+    min_dq  w_e^2 |J_e dq - e_e|^2 + w_p^2 |dq - (q_home - q)|^2 + lambda |dq|^2
+    s.t.    J_t dq = e_t
+
+the tool pose is a hard constraint (every step goes to the linearised target), and in its null space
+the elbow is pulled out to the side of the arm (like a person's, out of the head camera's line of
+sight to the table) with a light posture term. Joint limits are enforced by clamping after the step,
+and the step is capped, so a far or random target moves the arm gradually instead of making it jump.
+
+Two solvers: ``"kkt"`` (default) solves the KKT system of this problem directly with MuJoCo's
+Jacobians and numpy; ``"mink"`` states it with the `mink` library (FrameTask as an equality
+constraint, elbow FrameTask and PostureTask as objectives) and solves it as a QP. mink measures its
+errors as SE(3) logarithms rather than position and rotation vectors, so the two agree exactly on the
+tool step and reach the same targets, while their null-space (elbow) motions differ slightly (tests in
+tests/sim_env/test_sim_control.py). The default is the KKT solve for speed: measured 0.07 vs 0.13 ms
+per call warm, and 0.25 vs 0.40 ms CPU per arm and step inside the env loop (cold caches after
+rendering), which is the difference between meeting and missing the env's 25% overhead budget over
+raw physics + rendering (`benchmarks/sim_throughput.py`; numbers in docs/sim.md).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import mink
 import mujoco
@@ -26,6 +38,13 @@ from numpy.typing import NDArray
 
 ARM_XML = Path(__file__).with_name("assets") / "arm.xml"
 N_ARM_JOINTS = 7
+Solver = Literal["kkt", "mink"]
+
+ELBOW_WEIGHT = 0.05
+POSTURE_WEIGHT = 1e-3
+DAMPING = 1e-4
+_CONSTRAINT_SLACK = 1e-9
+"""Keeps the KKT matrix invertible at singular configurations (the constraint then yields a little)."""
 
 
 class ArmIK:
@@ -36,68 +55,129 @@ class ArmIK:
         home: NDArray[np.float64],
         elbow: NDArray[np.float64],
         *,
+        solver: Solver = "kkt",
         max_iters: int = 2,
         pos_tol: float = 2e-3,
         rot_tol: float = 2e-2,
         max_step: float = 0.3,
+        elbow_weight: float = ELBOW_WEIGHT,
+        posture_weight: float = POSTURE_WEIGHT,
     ) -> None:
+        if solver not in ("kkt", "mink"):
+            raise ValueError(f"solver must be 'kkt' or 'mink', got {solver!r}")
+        self.solver = solver
         self.model = mujoco.MjModel.from_xml_path(str(ARM_XML))
-        self.config = mink.Configuration(self.model)
+        self.data = mujoco.MjData(self.model)
         self.max_iters = max_iters
         self.pos_tol = pos_tol
         self.rot_tol = rot_tol
         self.max_step = max_step
-        self._frame = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=1.0, lm_damping=1e-4)
-        self._elbow = mink.FrameTask("link4", "body", position_cost=0.05, orientation_cost=0.0)
-        self._elbow.set_target(mink.SE3.from_translation(np.asarray(elbow, dtype=np.float64)))
-        self._posture = mink.PostureTask(self.model, cost=1e-3)
-        self._posture.set_target(self._full(np.asarray(home, dtype=np.float64)))
-        self._lo = self.model.jnt_range[:, 0].copy()
-        self._hi = self.model.jnt_range[:, 1].copy()
-        self.reset(home)
+        self.elbow_weight = elbow_weight
+        self.posture_weight = posture_weight
+        self._home = np.asarray(home, dtype=np.float64).copy()
+        self._elbow_target = np.asarray(elbow, dtype=np.float64).copy()
+        self._lo = self.model.jnt_range[:N_ARM_JOINTS, 0].copy()
+        self._hi = self.model.jnt_range[:N_ARM_JOINTS, 1].copy()
+        self._tcp = self.model.site("tcp").id
+        self._elbow = self.model.body("link4").id
+        nv = self.model.nv
+        self._jp, self._jr, self._je = np.zeros((3, nv)), np.zeros((3, nv)), np.zeros((3, nv))
+        self._kkt = np.zeros((N_ARM_JOINTS + 6, N_ARM_JOINTS + 6))
+        self._kkt[N_ARM_JOINTS:, N_ARM_JOINTS:] = -_CONSTRAINT_SLACK * np.eye(6)
+        self._rhs = np.zeros(N_ARM_JOINTS + 6)
+        self._quat = np.zeros(4)
+        self._rot = np.zeros(3)
+        self._target_pos = np.zeros(3)
+        self._target_quat = np.array([1.0, 0.0, 0.0, 0.0])
+        if solver == "mink":
+            self._config = mink.Configuration(self.model)
+            self._frame = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=1.0)
+            self._elbow_task = mink.FrameTask("link4", "body", position_cost=elbow_weight, orientation_cost=0.0)
+            self._elbow_task.set_target(mink.SE3.from_translation(self._elbow_target))
+            self._posture = mink.PostureTask(self.model, cost=posture_weight)
+            self._posture.set_target(self._full(self._home))
+        self.reset(self._home)
 
     def _full(self, arm_q: NDArray[np.float64]) -> NDArray[np.float64]:
         q = np.zeros(self.model.nq)
         q[:N_ARM_JOINTS] = arm_q
         return q
 
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """(7,) the current solution."""
+        return self.data.qpos[:N_ARM_JOINTS].copy()
+
     def reset(self, arm_q: NDArray[np.float64]) -> None:
         """Warm start from the measured joints (start of an episode)."""
-        self.config.update(self._full(np.asarray(arm_q, dtype=np.float64)))
+        self._set(np.asarray(arm_q, dtype=np.float64))
 
-    def _step(self) -> NDArray[np.float64]:
+    def _set(self, arm_q: NDArray[np.float64]) -> None:
+        self.data.qpos[:N_ARM_JOINTS] = arm_q
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        if self.solver == "mink":
+            self._config.update(self.data.qpos)
+
+    def _tool_error(self) -> NDArray[np.float64]:
+        """(6,) position error and world-frame rotation vector from the tool to its target."""
+        d = self.data
+        e = np.empty(6)
+        e[:3] = self._target_pos - d.site_xpos[self._tcp]
+        mujoco.mju_mat2Quat(self._quat, d.site_xmat[self._tcp])
+        # subQuat gives the rotation from the current to the target orientation in the tool frame.
+        mujoco.mju_subQuat(self._rot, self._target_quat, self._quat)
+        e[3:] = d.site_xmat[self._tcp].reshape(3, 3) @ self._rot
+        return e
+
+    def _kkt_step(self) -> NDArray[np.float64]:
+        m, d, n = self.model, self.data, N_ARM_JOINTS
+        mujoco.mj_jacSite(m, d, self._jp, self._jr, self._tcp)
+        mujoco.mj_jacBody(m, d, self._je, None, self._elbow)
+        J = np.vstack((self._jp[:, :n], self._jr[:, :n]))
+        Je = self._je[:, :n]
+        q = d.qpos[:n]
+        w_e2, w_p2 = self.elbow_weight**2, self.posture_weight**2
+        K = self._kkt
+        K[:n, :n] = w_e2 * (Je.T @ Je)
+        K[:n, :n].flat[:: n + 1] += w_p2 + DAMPING
+        K[:n, n:] = J.T
+        K[n:, :n] = J
+        self._rhs[:n] = w_e2 * (Je.T @ (self._elbow_target - d.xpos[self._elbow])) + w_p2 * (self._home - q)
+        self._rhs[n:] = self._tool_error()
+        return np.linalg.solve(K, self._rhs)[:n]
+
+    def _mink_step(self) -> NDArray[np.float64]:
+        tasks = [self._elbow_task, self._posture]
         try:
-            return mink.solve_ik(
-                self.config,
-                [self._elbow, self._posture],
-                1.0,
-                "daqp",
-                damping=1e-4,
-                limits=[],
-                constraints=[self._frame],
-            )
+            dq = mink.solve_ik(self._config, tasks, 1.0, "daqp", damping=DAMPING, limits=[], constraints=[self._frame])
         except mink.NoSolutionFound:
             # Singular constraint (e.g. arm stretched out): fall back to the tool pose as a soft task.
-            return mink.solve_ik(
-                self.config, [self._frame, self._elbow, self._posture], 1.0, "daqp", damping=1e-3, limits=[]
-            )
+            dq = mink.solve_ik(self._config, [self._frame, *tasks], 1.0, "daqp", damping=1e-3, limits=[])
+        return dq[:N_ARM_JOINTS]
 
     def solve(self, target_base: NDArray[np.float64]) -> NDArray[np.float64]:
         """(4, 4) tcp target in the base frame -> (7,) joint targets (best effort if unreachable)."""
-        self._frame.set_target(mink.SE3.from_matrix(np.asarray(target_base, dtype=np.float64)))
+        target = np.asarray(target_base, dtype=np.float64)
+        self._target_pos[:] = target[:3, 3]
+        mujoco.mju_mat2Quat(self._target_quat, np.ascontiguousarray(target[:3, :3]).ravel())
+        if self.solver == "mink":
+            self._frame.set_target(mink.SE3.from_matrix(target))
         for _ in range(self.max_iters):
-            dq = self._step()
+            dq = self._kkt_step() if self.solver == "kkt" else self._mink_step()
             biggest = np.abs(dq).max()
             if biggest > self.max_step:
                 dq *= self.max_step / biggest
-            q = self.config.q.copy()
-            mujoco.mj_integratePos(self.model, q, dq, 1.0)
-            self.config.update(np.clip(q, self._lo, self._hi))
-            err = self._frame.compute_error(self.config)
-            if np.linalg.norm(err[:3]) < self.pos_tol and np.linalg.norm(err[3:]) < self.rot_tol:
+            # Hinge joints: the configuration is the joint vector, so integrating is adding.
+            self._set(np.clip(self.data.qpos[:N_ARM_JOINTS] + dq, self._lo, self._hi))
+            e = self._tool_error()
+            if e[:3] @ e[:3] < self.pos_tol**2 and e[3:] @ e[3:] < self.rot_tol**2:
                 break
-        return self.config.q[:N_ARM_JOINTS].copy()
+        return self.q
 
     def tcp_pose(self) -> NDArray[np.float64]:
         """(4, 4) tcp pose of the current solution in the base frame."""
-        return self.config.get_transform_frame_to_world("tcp", "site").as_matrix()
+        T = np.eye(4)
+        T[:3, :3] = self.data.site_xmat[self._tcp].reshape(3, 3)
+        T[:3, 3] = self.data.site_xpos[self._tcp]
+        return T

@@ -30,8 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.sim_env.ik import ARM_XML, N_ARM_JOINTS, ArmIK
+from services.sim_env.poses import pose6, pose6_matrix, pose_matrix
 from shared.embodiments import Embodiment, get_embodiment
-from shared.geometry import make_pose, pose6_to_matrix, quat_to_axis_angle, se3_inverse
+from shared.geometry import make_pose, se3_inverse
 
 F64 = NDArray[np.float64]
 
@@ -112,15 +113,7 @@ class RobotSpec(Protocol):
 
 def camera_world(data: mujoco.MjData, cam_id: int) -> F64:
     """(4, 4) pose of camera `cam_id` in the world."""
-    return make_pose(data.cam_xmat[cam_id].reshape(3, 3), data.cam_xpos[cam_id])
-
-
-def pose6(T: F64) -> F64:
-    """`shared.geometry.matrix_to_pose6` of one pose, with MuJoCo's C rotation-to-quaternion (the
-    per-step state needs it for every arm, and the numpy batch version costs ~4x more for one pose)."""
-    q = np.empty(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).ravel())
-    return np.concatenate([T[:3, 3], quat_to_axis_angle(q)])
+    return pose_matrix(data.cam_xmat[cam_id], data.cam_xpos[cam_id])
 
 
 @dataclass(frozen=True)
@@ -189,6 +182,7 @@ class _ArmHandles:
     ctrl: NDArray[np.int64]  # actuator ids of the 7 joints
     finger_ctrl: NDArray[np.int64]
     tcp_site: int
+    base_inv: F64
     ik: ArmIK
     native: slice  # this arm's block in the native vector
 
@@ -221,6 +215,7 @@ class BoundArms:
                     ctrl=np.array([model.actuator(f"{p}j{k}").id for k in range(1, N_ARM_JOINTS + 1)]),
                     finger_ctrl=np.array([model.actuator(f"{p}finger_a").id, model.actuator(f"{p}finger_b").id]),
                     tcp_site=model.site(f"{p}tcp").id,
+                    base_inv=se3_inverse(make_pose(np.eye(3), m.pos)),
                     ik=ArmIK(home_joints(m.side), elbow_target(m.side)),
                     native=slice(start, start + 14),
                 )
@@ -244,7 +239,7 @@ class BoundArms:
         return self._cam
 
     def _tcp_world(self, arm: _ArmHandles) -> F64:
-        return make_pose(self.data.site_xmat[arm.tcp_site].reshape(3, 3), self.data.site_xpos[arm.tcp_site])
+        return pose_matrix(self.data.site_xmat[arm.tcp_site], self.data.site_xpos[arm.tcp_site])
 
     def state(self) -> F64:
         self._cam_world()
@@ -261,8 +256,7 @@ class BoundArms:
         executed = np.array(action, dtype=np.float64)
         for arm in self.arms:
             block = executed[arm.native]
-            target_world = cam @ pose6_to_matrix(block[7:13])
-            q = arm.ik.solve(se3_inverse(arm.base) @ target_world)
+            q = arm.ik.solve(arm.base_inv @ cam @ pose6_matrix(block[7:13]))
             block[:7] = q
             self.data.ctrl[arm.ctrl] = q
             self.data.ctrl[arm.finger_ctrl] = np.clip(block[13], 0.0, 1.0) * FINGER_TRAVEL
@@ -278,7 +272,7 @@ class BoundArms:
             pose, grip = targets[arm.side]
             block = out[arm.native]
             # Joint slots carry the last IK solution; the env replaces them by this step's solution.
-            block[:7] = arm.ik.config.q[:7]
+            block[:7] = arm.ik.q
             block[7:13] = pose6(self._cam_inv @ pose)
             block[13] = grip
         return out

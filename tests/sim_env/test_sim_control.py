@@ -20,7 +20,7 @@ def test_ik_tracks_a_moving_target_and_never_jumps() -> None:
     ik = ArmIK(HOME_JOINTS, ELBOW_OUT)
     start = ik.tcp_pose()[:3, 3]
     goal = np.array([0.55, 0.25, 0.05])
-    q_prev = ik.config.q[:7].copy()
+    q_prev = ik.q
     for s in np.linspace(0, 1, 30):
         q = ik.solve(top_down(start + s * (goal - start), np.pi / 2))
         assert np.abs(q - q_prev).max() <= ik.max_step * ik.max_iters + 1e-9
@@ -31,7 +31,7 @@ def test_ik_tracks_a_moving_target_and_never_jumps() -> None:
     np.testing.assert_allclose(T[:3, 3], goal, atol=1e-3)
     np.testing.assert_allclose(T[:3, :3], top_down(goal, np.pi / 2)[:3, :3], atol=1e-2)
     # An unreachable target moves the arm by at most the capped step, without error.
-    q_prev = ik.config.q[:7].copy()
+    q_prev = ik.q
     q = ik.solve(top_down((3.0, 0.0, 0.0), 0.0))
     assert np.abs(q - q_prev).max() <= ik.max_step * ik.max_iters + 1e-9
 
@@ -46,7 +46,7 @@ def test_executed_action_carries_the_ik_joints_and_reaches_the_target() -> None:
     for _ in range(10):
         obs, _, _, _, info = env.step(action)
     executed = info["action"]
-    np.testing.assert_allclose(executed[:7], env.bound_robot.arms[0].ik.config.q[:7], atol=1e-6)
+    np.testing.assert_allclose(executed[:7], env.bound_robot.arms[0].ik.q, atol=1e-6)
     np.testing.assert_allclose(executed[7:], action[7:], atol=1e-6)
     np.testing.assert_allclose(info["ee_world"]["right"][:3, 3], target[:3, 3], atol=4e-3)
     np.testing.assert_allclose(obs["state"][:7], executed[:7], atol=0.02)
@@ -87,3 +87,27 @@ def test_execute_chunk_replays_a_canonicalised_expert_chunk() -> None:
     np.testing.assert_allclose(results[-1].obs["state"], states[5], atol=1e-3)
     env.close()
     env2.close()
+
+
+def test_kkt_solver_matches_mink() -> None:
+    # Without null-space objectives both solvers take the minimum-norm step that meets the linearised
+    # tool constraint: identical for a translation offset.
+    rng = np.random.default_rng(0)
+    plain = {"max_iters": 1, "elbow_weight": 0.0, "posture_weight": 0.0}
+    kkt = ArmIK(HOME_JOINTS, ELBOW_OUT, solver="kkt", **plain)
+    ref = ArmIK(HOME_JOINTS, ELBOW_OUT, solver="mink", **plain)
+    for _ in range(5):
+        q0 = HOME_JOINTS + rng.uniform(-0.3, 0.3, 7)
+        kkt.reset(q0)
+        ref.reset(q0)
+        target = kkt.tcp_pose()
+        target[:3, 3] += rng.uniform(-0.004, 0.004, 3)
+        np.testing.assert_allclose(kkt.solve(target), ref.solve(target), atol=1e-6)
+    # With the elbow objective both reach a far target exactly and keep the elbow out to the side.
+    for solver in ("kkt", "mink"):
+        ik = ArmIK(HOME_JOINTS, ELBOW_OUT, solver=solver)
+        goal = top_down((0.45, 0.1, 0.06), 2.5)
+        for _ in range(40):
+            ik.solve(goal)
+        np.testing.assert_allclose(ik.tcp_pose(), goal, atol=1e-4)
+        assert ik.data.xpos[ik.model.body("link4").id][1] < -0.15, solver

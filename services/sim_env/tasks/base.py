@@ -8,6 +8,7 @@ order) and, for the expert, `plan`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.sim_env.expert import Segment
+from services.sim_env.poses import pose_matrix
 from services.sim_env.variation import ObjectLook, Placement, SplitSpec, Variation
 
 F64 = NDArray[np.float64]
@@ -66,37 +68,46 @@ class Sim:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{side}/pad_a") >= 0
         }
         self.sides = tuple(self._finger_geoms)
+        self._body_ids: dict[str, int] = {}
+        self._qpos_adrs: dict[str, int] = {}
+
+    def _body(self, name: str) -> int:
+        # Name lookups through MuJoCo's named accessors cost microseconds; ids are cached per scene.
+        bid = self._body_ids.get(name)
+        if bid is None:
+            bid = self._body_ids[name] = self.model.body(name).id
+        return bid
+
+    def _qpos_adr(self, joint: str) -> int:
+        adr = self._qpos_adrs.get(joint)
+        if adr is None:
+            adr = self._qpos_adrs[joint] = int(self.model.joint(joint).qposadr[0])
+        return adr
 
     def body_pos(self, name: str) -> F64:
-        return self.data.body(name).xpos.copy()
+        return self.data.xpos[self._body(name)].copy()
 
     def body_pose(self, name: str) -> F64:
-        b = self.data.body(name)
-        out = np.eye(4)
-        out[:3, :3] = b.xmat.reshape(3, 3)
-        out[:3, 3] = b.xpos
-        return out
+        b = self._body(name)
+        return pose_matrix(self.data.xmat[b], self.data.xpos[b])
 
     def body_yaw(self, name: str) -> float:
-        R = self.data.body(name).xmat.reshape(3, 3)
-        return float(np.arctan2(R[1, 0], R[0, 0]))
+        R = self.data.xmat[self._body(name)]
+        return math.atan2(R[3], R[0])
 
     def tilt(self, name: str) -> float:
         """Angle (rad) between the body's z axis and the world's."""
-        return float(np.arccos(np.clip(self.data.body(name).xmat[8], -1.0, 1.0)))
+        return math.acos(min(1.0, max(-1.0, float(self.data.xmat[self._body(name)][8]))))
 
     def tcp(self, side: str) -> F64:
-        s = self.data.site(f"{side}/tcp")
-        out = np.eye(4)
-        out[:3, :3] = s.xmat.reshape(3, 3)
-        out[:3, 3] = s.xpos
-        return out
+        s = self.model.site(f"{side}/tcp").id
+        return pose_matrix(self.data.site_xmat[s], self.data.site_xpos[s])
 
     def joint_qpos(self, name: str) -> float:
-        return float(self.data.joint(name).qpos[0])
+        return float(self.data.qpos[self._qpos_adr(name)])
 
     def gripper_opening(self, side: str) -> float:
-        q = self.data.joint(f"{side}/finger_a").qpos[0] + self.data.joint(f"{side}/finger_b").qpos[0]
+        q = self.data.qpos[self._qpos_adr(f"{side}/finger_a")] + self.data.qpos[self._qpos_adr(f"{side}/finger_b")]
         return float(q / 0.09)
 
     def _touching(self, body: str) -> set[int]:
@@ -106,7 +117,7 @@ class Sim:
             return set()
         pairs = self.data.contact.geom[:n]
         owner = self.model.geom_bodyid[pairs]
-        bid = self.model.body(body).id
+        bid = self._body(body)
         return set(pairs[:, 1][owner[:, 0] == bid].tolist()) | set(pairs[:, 0][owner[:, 1] == bid].tolist())
 
     def finger_contacts(self, body: str) -> set[str]:
