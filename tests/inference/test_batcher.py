@@ -1,0 +1,92 @@
+"""The batcher alone (asyncio, no model): batch sizes, limits, errors, and a collector that never dies."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import Sequence
+
+import pytest
+
+from services.inference.batcher import Batcher
+
+
+class Recorder:
+    def __init__(self, fail_on: int | None = None) -> None:
+        self.batches: list[list[int]] = []
+        self.fail_on = fail_on
+        self.gate = threading.Event()
+        self.gate.set()
+        self.entered = threading.Event()
+
+    def __call__(self, items: Sequence[int]) -> list[int | Exception]:
+        self.entered.set()
+        self.gate.wait()
+        self.batches.append(list(items))
+        if self.fail_on is not None and self.fail_on in items:
+            raise RuntimeError("model crashed")
+        return [x * 10 if x >= 0 else ValueError(f"bad item {x}") for x in items]
+
+
+async def _run(batcher: Batcher, items: list[int]) -> list[object]:
+    batcher.start()
+    try:
+        return await asyncio.gather(*(batcher.submit(x) for x in items), return_exceptions=True)
+    finally:
+        await batcher.stop()
+
+
+def test_requests_queued_while_the_model_is_busy_form_one_batch() -> None:
+    rec = Recorder()
+    rec.gate.clear()  # the first batch blocks until everything else is queued
+
+    async def scenario() -> list[object]:
+        batcher = Batcher(rec, max_batch=8, max_wait_s=0.0)
+        batcher.start()
+        first = asyncio.ensure_future(batcher.submit(0))
+        while not rec.entered.is_set():  # the collector has taken item 0 and runs it
+            await asyncio.sleep(0.001)
+        rest = [asyncio.ensure_future(batcher.submit(x)) for x in range(1, 11)]
+        while batcher.queued < 10:
+            await asyncio.sleep(0.001)
+        rec.gate.set()
+        out = await asyncio.gather(first, *rest)
+        await batcher.stop()
+        return out
+
+    out = asyncio.run(scenario())
+    assert [r for r, _ in out] == [x * 10 for x in range(11)]
+    assert [len(b) for b in rec.batches] == [1, 8, 2]  # max_batch caps the second batch
+
+
+def test_a_lone_request_runs_at_once_and_results_keep_their_order() -> None:
+    rec = Recorder()
+    out = asyncio.run(_run(Batcher(rec, max_batch=4, max_wait_s=10.0), [7]))
+    assert out[0][0] == 70  # type: ignore[index]
+    assert rec.batches == [[7]]  # a lone client never waits for max_wait_s (10 s here)
+
+
+def test_per_item_errors_reach_only_their_request() -> None:
+    out = asyncio.run(_run(Batcher(Recorder(), max_batch=4, max_wait_s=0.01), [1, -2, 3]))
+    assert out[0][0] == 10 and out[2][0] == 30  # type: ignore[index]
+    assert isinstance(out[1], ValueError)
+
+
+def test_a_failing_batch_fails_its_requests_and_the_batcher_keeps_going() -> None:
+    rec = Recorder(fail_on=5)
+
+    async def scenario() -> tuple[list[object], object]:
+        batcher = Batcher(rec, max_batch=4, max_wait_s=0.01)
+        batcher.start()
+        failed = await asyncio.gather(batcher.submit(5), return_exceptions=True)
+        later = await batcher.submit(6)
+        await batcher.stop()
+        return failed, later
+
+    failed, later = asyncio.run(scenario())
+    assert isinstance(failed[0], RuntimeError) and later[0] == 60  # type: ignore[index]
+
+
+def test_max_batch_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="max_batch"):
+        Batcher(Recorder(), max_batch=0, max_wait_s=0.0)
