@@ -3,7 +3,8 @@
 A plan is a list of `Segment`s per side. A `Move` goes from the current commanded tool pose to a
 target (a world pose, or a function of the simulator state evaluated when the segment starts, so
 grasps aim at where the object is then) along a minimum-jerk profile; a `Hold` keeps the pose for a
-few steps while the gripper acts. Sides without a plan hold their initial pose.
+few steps while the gripper acts; a `Wait` holds until a condition on the state. Sides without a plan
+hold their initial pose.
 
 Noise (``noise`` in [0, 1], 0 = deterministic): on segments not marked ``precise`` (transit moves),
 the end pose is displaced by N(0, (2 cm * noise)^2) per axis and N(0, (0.1 rad * noise)^2) in yaw,
@@ -54,7 +55,17 @@ class Hold:
     steps: int
 
 
-Segment = Move | Hold
+@dataclass(frozen=True)
+class Wait:
+    """Keep the current tool pose until `until(sim)` holds (at most `max_steps`): for two arms that take
+    turns, e.g. the second waits until the first has left the bin."""
+
+    grip: float
+    until: Callable[[Sim], bool]
+    max_steps: int = 60
+
+
+Segment = Move | Hold | Wait
 
 
 def min_jerk(s: float) -> float:
@@ -107,9 +118,9 @@ class _Track:
         seg = self.segments[self.index]
         self._from = self.pose.copy()
         self.grip = seg.grip
-        if isinstance(seg, Hold):
+        if isinstance(seg, Hold | Wait):
             self._to = self._from
-            self._n = seg.steps
+            self._n = seg.steps if isinstance(seg, Hold) else seg.max_steps
             self._noisy = False
             return
         target = seg.target(sim) if callable(seg.target) else np.asarray(seg.target, dtype=np.float64)
@@ -128,6 +139,9 @@ class _Track:
         self._wobble = np.zeros(3)
 
     def step(self, sim: Sim) -> tuple[F64, float]:
+        seg = None if self.done else self.segments[self.index] if self.index >= 0 else None
+        if isinstance(seg, Wait) and seg.until(sim):
+            self._k = self._n
         while not self.done and self._k >= self._n:
             self._start_next(sim)
         if self.done:
@@ -151,10 +165,14 @@ class Expert:
     `obs` and `info` are accepted for the policy-like call signature.
     """
 
-    def __init__(self, env: TandemEnv, noise: float = 0.0, seed: int | None = None) -> None:
+    def __init__(self, env: TandemEnv, noise: float = 0.0, seed: int | None = None, start_segment: int = 0) -> None:
         if not 0.0 <= noise <= 1.0:
             raise ValueError(f"expert noise must be in [0, 1], got {noise}")
+        if start_segment < 0:
+            raise ValueError(f"expert start_segment must be >= 0, got {start_segment}")
         self.env = env
+        # Plans start at this segment: resumes a task part-way (a takeover once some subtasks are done).
+        self.start_segment = start_segment
         self.noise = noise
         self.rng = np.random.default_rng(seed)
         self._episode = -1
@@ -165,7 +183,7 @@ class Expert:
         env = self.env
         sim = env.sim
         ee = env.bound_robot.ee_world()
-        plans = env.task_impl.plan(sim, env.robot.sides)
+        plans = {s: segs[self.start_segment :] for s, segs in env.task_impl.plan(sim, env.robot.sides).items()}
         unknown = set(plans) - set(env.robot.sides)
         if unknown:
             raise ValueError(f"task {env.task.name} planned for sides {sorted(unknown)} the robot lacks")

@@ -48,7 +48,7 @@ class Region:
 WORKSPACE = Region(x=(0.30, 0.60), y=(-0.26, 0.26))
 """Where any object may start in any split: reachable by every arm and inside the head view."""
 
-SEEN_REGION = Region(x=(0.36, 0.54), y=(-0.18, 0.18))
+SEEN_REGION = Region(x=(0.36, 0.54), y=(-0.20, 0.20))
 """The post-training (seen) region: every movable object's seen box lies inside it (fixtures such as
 the drawer cabinet may sit further back, still inside `WORKSPACE`)."""
 

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 
 from services.sim_env.tasks.base import CATEGORIES, Sampled, Sim, Task, TaskSpec
+from services.sim_env.tasks.bimanual import CubesInBin
 from services.sim_env.tasks.drawer import DrawerStow
 from services.sim_env.tasks.peg import PegInHole
 from services.sim_env.tasks.pick_place import BlockOnMat, CubeInBin
@@ -70,6 +71,25 @@ register_task(
             max_steps=100,
             description="Pick a mouse-sized block and lay it flat on a mat.",
             factory=BlockOnMat,
+        ),
+    )
+)
+register_task(
+    _spec(
+        CubesInBin,
+        TaskSpec(
+            name="cubes_in_bin",
+            category="pnp_easy",
+            subtasks=(
+                "pick up the left cube",
+                "pick up the right cube",
+                "put the left cube in the bin",
+                "put the right cube in the bin",
+            ),
+            embodiments=("biarm",),
+            max_steps=140,
+            description="Two arms each put the cube on their side into a shared bin, taking turns at the bin.",
+            factory=CubesInBin,
         ),
     )
 )
