@@ -72,7 +72,7 @@ def _record(**kw: object) -> EpisodeRecord:
         "embodiment": "arm7",
         "task": "pick",
         "control_interface": "scripted",
-        "group": "pick|arm7|scripted",
+        "group": "pick/arm7/scripted",
         "num_steps": 10,
         "kept": True,
         "channels": ("explicit", "implicit"),

@@ -83,7 +83,7 @@ class EpisodeDigest:
     @property
     def group(self) -> str:
         """Episodes are compared only within (task, embodiment, control interface)."""
-        return f"{self.meta.task}|{self.meta.embodiment}|{self.control_interface}"
+        return f"{self.meta.task}/{self.meta.embodiment}/{self.control_interface}"
 
     @property
     def fs(self) -> float:

@@ -2,17 +2,19 @@
 
 The paper uses a V-JEPA 2 encoder with a Q-Former; we train our own small one on the corpus being
 curated (no downloaded weights): a convolutional denoising autoencoder on single multi-view frames
-(views side by side, `shared.views.composite`). An episode's embedding is the sequence of frame
-latents at ``frames_per_clip`` evenly spaced valid steps, each standardised by the training-set
-latent mean and spread (so the scene every episode shares does not dominate the cosine similarity),
-concatenated in time order: two episodes are similar when they look alike at the same phases.
+(views side by side, `shared.views.composite`, downsampled). Frame latents are standardised by the
+training-set mean and spread (so the scene every episode shares does not dominate the cosine
+similarity), and an episode's embedding is [first frame, last frame, mean over its frames]: the
+scene as it was set up, what the episode left behind, and what happened in between, pooled so that
+the same demonstration played a little faster or slower still looks the same.
 The stage-1 latent action model's encoder can replace it behind `embed_episodes`.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,39 +34,42 @@ U8 = NDArray[np.uint8]
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    frames_per_clip: int = 8
-    """Frames per episode embedding (evenly spaced over the valid steps)."""
-    latent_dim: int = 32
-    """Per-frame latent size; the episode embedding has frames_per_clip * latent_dim entries."""
+    frames_per_clip: int = 16
+    """Frames per episode that the embedding pools over (evenly spaced over the valid steps)."""
+    latent_channels: int = 8
+    """Channels of the per-frame latent map (H/8 x W/8 of the downsampled frame)."""
+    downsample: int = 2
+    """Frames are average-pooled by this factor before encoding (cost falls with its square)."""
     train_frames_per_episode: int = 24
     """Frames each episode contributes to the autoencoder's training set."""
-    steps: int = 400
+    steps: int = 300
     batch_size: int = 64
-    lr: float = 2e-3
+    lr: float = 3e-3
     noise: float = 0.05
     """Std of the Gaussian pixel noise the autoencoder learns to remove (pixels in [0, 1])."""
+    threads: int = 1
+    """Torch CPU threads. The model is so small that one thread beats two that wait on each other
+    (six times faster on a busy two-core machine)."""
     seed: int = 0
 
 
 class AutoEncoder(nn.Module):
-    """Frames (B, 3, H, W) in [0, 1] -> latents (B, latent_dim) -> reconstructions; H, W multiples of 16."""
+    """Frames (B, 3, H, W) in [0, 1] -> spatial latents (B, C, H/8, W/8) -> reconstructions.
 
-    def __init__(self, latent_dim: int, height: int, width: int) -> None:
+    The bottleneck is a small feature map rather than a vector: it keeps *where* things are, which is
+    what tells two scenes of one task apart (a cube a few centimetres further left)."""
+
+    def __init__(self, latent_channels: int, height: int, width: int) -> None:
         super().__init__()
-        if height % 16 or width % 16:
-            raise ValueError(f"frame size {height}x{width} must be a multiple of 16")
-        h, w = height // 16, width // 16
+        if height % 8 or width % 8:
+            raise ValueError(f"encoder input {height}x{width} must be a multiple of 8")
         self.encoder = nn.Sequential(
             nn.Conv2d(3, 16, 4, 2, 1), nn.GELU(),
             nn.Conv2d(16, 32, 4, 2, 1), nn.GELU(),
-            nn.Conv2d(32, 64, 4, 2, 1), nn.GELU(),
-            nn.Conv2d(64, 64, 4, 2, 1), nn.GELU(),
-            nn.Flatten(), nn.Linear(64 * h * w, latent_dim),
+            nn.Conv2d(32, latent_channels, 4, 2, 1),
         )  # fmt: skip
         self.decoder = nn.Sequential(
-            nn.Linear(latent_dim, 64 * h * w), nn.GELU(), nn.Unflatten(1, (64, h, w)),
-            nn.ConvTranspose2d(64, 64, 4, 2, 1), nn.GELU(),
-            nn.ConvTranspose2d(64, 32, 4, 2, 1), nn.GELU(),
+            nn.ConvTranspose2d(latent_channels, 32, 4, 2, 1), nn.GELU(),
             nn.ConvTranspose2d(32, 16, 4, 2, 1), nn.GELU(),
             nn.ConvTranspose2d(16, 3, 4, 2, 1),
         )  # fmt: skip
@@ -74,8 +79,9 @@ class AutoEncoder(nn.Module):
         return z, self.decoder(z)
 
 
-def _to_tensor(frames: U8) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
+def _to_tensor(frames: U8, downsample: int) -> torch.Tensor:
+    x = torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float().div_(255.0)
+    return torch.nn.functional.avg_pool2d(x, downsample) if downsample > 1 else x
 
 
 class VideoEncoder:
@@ -100,14 +106,22 @@ class VideoEncoder:
         if tuple(frames.shape[1:3]) != self.frame_shape:
             raise ValueError(f"frames must be {self.frame_shape}, got {frames.shape[1:3]}")
         out = []
-        with torch.no_grad():
+        with torch.no_grad(), _torch_threads(self.config.threads):
             for i in range(0, len(frames), batch_size):
-                out.append(self.model.encoder(_to_tensor(frames[i : i + batch_size])).numpy())
-        return np.concatenate(out) if out else np.zeros((0, self.config.latent_dim), np.float32)
+                x = _to_tensor(frames[i : i + batch_size], self.config.downsample)
+                out.append(self.model.encoder(x).flatten(1).numpy())
+        return np.concatenate(out) if out else np.zeros((0, self.latent_dim), np.float32)
+
+    @property
+    def latent_dim(self) -> int:
+        """Entries of one frame's flattened latent map."""
+        h, w = (n // self.config.downsample // 8 for n in self.frame_shape)
+        return self.config.latent_channels * h * w
 
     def embed_clips(self, clips: Sequence[U8]) -> NDArray[np.float32]:
         """Composite frames of each episode in time order, (K_i, S, 3S, 3) with K_i >= 1 ->
-        (N, frames_per_clip * latent_dim) standardised embeddings (frames evenly subsampled)."""
+        (N, 3 * latent_dim): standardised latents of the first and last frame and their mean over
+        ``frames_per_clip`` evenly spaced frames."""
         k = self.config.frames_per_clip
         picked = []
         for i, clip in enumerate(clips):
@@ -115,9 +129,10 @@ class VideoEncoder:
                 raise ValueError(f"clip {i} has no frames")
             picked.append(clip[frame_indices(np.ones(len(clip), bool), k)])
         if not picked:
-            return np.zeros((0, k * self.config.latent_dim), np.float32)
+            return np.zeros((0, 3 * self.latent_dim), np.float32)
         z = (self.frame_latents(np.concatenate(picked)) - self.mean) / self.std
-        return z.reshape(len(picked), k * self.config.latent_dim)
+        z = z.reshape(len(picked), k, self.latent_dim)
+        return np.concatenate([z[:, 0], z[:, -1], z.mean(axis=1)], axis=1)
 
     def save(self, path: Path) -> None:
         state = {k: v.contiguous() for k, v in self.model.state_dict().items()}
@@ -138,24 +153,41 @@ class VideoEncoder:
             raise ValueError(f"{path}: not a curation video encoder (no config in the safetensors metadata)")
         config = EncoderConfig(**json.loads(meta["config"]))
         height, width = json.loads(meta["frame_shape"])
-        model = AutoEncoder(config.latent_dim, height, width)
+        model = AutoEncoder(config.latent_channels, height // config.downsample, width // config.downsample)
         model.load_state_dict(load_file(str(path)))
         return cls(model, config, (height, width), json.loads(meta["mean"]), json.loads(meta["std"]))
+
+
+@contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def train_encoder(frames: U8, config: EncoderConfig, progress: bool = True) -> VideoEncoder:
     """Train the denoising autoencoder on (N, S, 3S, 3) uint8 frames; deterministic given the seed."""
     if len(frames) == 0:
         raise ValueError("no frames to train the video encoder on")
+    with _torch_threads(config.threads):
+        return _train(frames, config, progress)
+
+
+def _train(frames: U8, config: EncoderConfig, progress: bool) -> VideoEncoder:
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    model = AutoEncoder(config.latent_dim, frames.shape[1], frames.shape[2])
+    model = AutoEncoder(
+        config.latent_channels, frames.shape[1] // config.downsample, frames.shape[2] // config.downsample
+    )
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.steps)
     model.train()
     bar = tqdm(range(config.steps), desc="train video encoder", disable=not progress, leave=False)
     for _ in bar:
-        x = _to_tensor(frames[rng.integers(0, len(frames), config.batch_size)])
+        x = _to_tensor(frames[rng.integers(0, len(frames), config.batch_size)], config.downsample)
         noisy = x + config.noise * torch.randn_like(x)
         _, recon = model(noisy)
         loss = torch.nn.functional.mse_loss(recon, x)

@@ -110,17 +110,56 @@ def identical_steps(x: F64, atol: float = 0.0) -> B:
 
 
 def still_steps(x: F64, block_list: tuple[Block, ...], speed: Mapping[str, float], fs: float) -> B:
-    """(T,) steps where every block moves slower than ``speed[kind]`` (units per second)."""
+    """(T,) steps where every measured block moves slower than ``speed[kind]`` (units per second) on
+    both sides. A step where no block is measured is not still: nothing is known about it."""
     n = len(x)
     out = np.ones(n, dtype=bool)
     if n < 2:
-        return out
+        return out & np.isfinite(x).any(axis=1)
+    measured = np.zeros(n, dtype=bool)
     for b in block_list:
+        measured |= np.isfinite(x[:, b.dims]).all(axis=1)
         d = pairwise_distance(x[1:, b.dims], x[:-1, b.dims], b.kind) * fs
         moving = np.nan_to_num(d, nan=0.0) > speed[b.kind]
         out[1:] &= ~moving
         out[:-1] &= ~moving
-    return out
+    return out & measured
+
+
+def action_spikes(
+    state: F64,
+    action: F64,
+    block: Block,
+    threshold: float,
+    lag: int,
+    *,
+    without_state: bool = True,
+    end_factor: float = 1.5,
+) -> B:
+    """(T,) steps where the commanded action of the block spikes and the state does not follow.
+
+    A spike is an action that leaves both neighbours and returns (`spike_steps`), or one whose
+    distance to the state it should produce, ``state[t + lag]``, exceeds ``threshold`` while the
+    steps around it agree (< threshold / 2). Either way the state must not have followed it: an
+    excursion that the state shows too (a human pose estimate whose next pose is the action) is a
+    glitch of the estimate, which pose confidence and routing handle, not an action fault. Where the
+    state is unknown (NaN) the neighbours alone decide if ``without_state``; pass False when the
+    actions are as jittery as the estimates they come from."""
+    n = len(action)
+    a = action[:, block.dims]
+    residual = np.full(n, np.nan)
+    if 0 <= lag < n:
+        with np.errstate(invalid="ignore"):
+            residual[: n - lag] = pairwise_distance(state[lag:, block.dims], a[: n - lag], block.kind)
+    by_neighbours = spike_steps(action, block, threshold, end_factor)
+    big = np.nan_to_num(residual, nan=0.0) > threshold
+    calm = np.nan_to_num(residual, nan=0.0) < threshold / 2
+    around = np.ones(n, dtype=bool)
+    around[1:] &= calm[:-1]
+    around[:-1] &= calm[1:]
+    by_state = big & around
+    state_followed = np.nan_to_num(residual, nan=np.inf if without_state else 0.0) < threshold / 2
+    return (by_neighbours | by_state) & ~state_followed
 
 
 @dataclass(frozen=True)

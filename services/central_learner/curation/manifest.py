@@ -91,7 +91,7 @@ class EpisodeRecord(BaseModel):
     embodiment: str
     task: str
     control_interface: str
-    group: str = Field(description="task|embodiment|control_interface: episodes are compared within it")
+    group: str = Field(description="task/embodiment/control_interface: episodes are compared within it")
     num_steps: int = Field(ge=0)
     kept: bool
     channels: tuple[Channel, ...] = Field(description="empty when the episode is removed")

@@ -18,8 +18,9 @@ from services.central_learner.curation.manifest import Channel, Source
 
 @dataclass(frozen=True)
 class RoutingConfig:
-    explicit_confidence: float = 0.7
-    """A human clip feeds explicit alignment when its mean per-frame pose confidence reaches this."""
+    explicit_confidence: float = 0.5
+    """A human clip feeds explicit alignment when its mean per-frame pose confidence reaches this.
+    On generated clips, reliable estimates average 0.75-0.97 and unreliable ones 0.1-0.3."""
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,7 @@ class ScreenConfig:
     """... while the view's depth changes (this share of pixels per step) or, without depth, its camera
     moves this far (units of 1 cm / 0.02 rad), make a frozen view."""
     static_steps: int = 8
-    """State, action and every view repeat the previous step this many steps in a row: a stall."""
+    """State and every view repeat the previous step this many steps in a row: a stall."""
     inactivity_s: float = 4.0
     """Every block slower than `still_speed` for this long is prolonged inactivity."""
     still_speed: Mapping[str, float] = field(
@@ -213,10 +213,19 @@ def _frozen_view(d: EpisodeDigest, view: str, runs: B, cfg: ScreenConfig) -> B:
     return out
 
 
+def _dilate(mask: B) -> B:
+    """``mask`` grown by one step on each side."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    return out
+
+
 def stalled_steps(d: EpisodeDigest, cfg: ScreenConfig) -> B:
-    """Steps that repeat the previous one in state, action and every view, in runs of at least
+    """Steps that repeat the previous one in state and every view, in runs of at least
     ``static_steps``: the recording stalled (or the world froze) there."""
-    identical = kin.identical_steps(d.state) & kin.identical_steps(d.action)
+    # Not the action: a stalled robot holds a new target (its current pose) from the first copy on.
+    identical = kin.identical_steps(d.state)
     for st in d.frames.values():
         if len(st.change) == d.num_steps:
             identical &= vis.frozen_frames(st, level=0.01)
@@ -265,38 +274,45 @@ def check_motion(d: EpisodeDigest, ref: CorpusReference, cfg: ScreenConfig) -> l
 
     static = stalled_steps(d, cfg)
     if static.any():
-        out.append(_finding("static_segment", f"state, action and video frozen at {_steps_text(static)}", static))
+        out.append(_finding("static_segment", f"state and video frozen at {_steps_text(static)}", static))
 
     still = kin.still_steps(d.state, blocks, cfg.still_speed, d.fs)
     idle = vis.runs(still, round(cfg.inactivity_s * d.fs)) & ~static
-    if idle.any():
+    if idle.any() and fmt.STATE_TOPIC not in d.missing_channels:
         out.append(_finding("inactivity", f"no motion for {idle.sum() / d.fs:.1f} s at {_steps_text(idle)}", idle))
 
     extreme = np.zeros(d.num_steps, dtype=bool)
     named: set[str] = set()
-    recorded = [
-        (name, x)
-        for name, topic, x in (("state", fmt.STATE_TOPIC, d.state), ("action", fmt.ACTION_TOPIC, d.action))
-        if topic not in d.missing_channels
-    ]
-    for name, x in recorded:
+    fit = episode_lag_fit(d, cfg.max_lag)
+    # The episode's own lag: a lagged log must not make every action look unfollowed (the lag check
+    # reports the lag itself).
+    lag = fit.best if fit is not None else ref.lag.get((emb, d.control_interface), 1)
+    have = {n: t not in d.missing_channels for n, t in (("state", fmt.STATE_TOPIC), ("action", fmt.ACTION_TOPIC))}
+    for name, x in (("state", d.state), ("action", d.action)):
+        if not have[name]:
+            continue
         bad = kin.non_finite(x, allow_missing_blocks=human, embodiment=emb)
         for b in blocks:
             low, high = cfg.value_range[b.kind]
             bad_b = kin.out_of_range(x, b, low, high)
-            if b.kind in cfg.spike:
+            if b.kind in cfg.spike and name == "action" and have["state"]:
+                spike = cfg.spike[b.kind]
+                bad_b |= kin.action_spikes(d.state, d.action, b, spike, lag, without_state=not human)
+            elif b.kind in cfg.spike and not (name == "state" and human):
+                # A robot's measured state cannot jump (inertia); a human pose estimate can, and its
+                # glitches are what pose confidence (routing) is for.
                 bad_b |= kin.spike_steps(x, b, cfg.spike[b.kind])
             if bad_b.any():
                 named.add(f"{name} {b.name}")
             bad |= bad_b
         extreme |= bad
+    # A stall breaks action-state agreement at its two ends; the stall finding covers those steps.
+    extreme &= ~_dilate(static)
     if extreme.any():
-        out.append(
-            _finding("extreme_values", f"{'; '.join(sorted(named)) or 'non-finite'}: {_steps_text(extreme)}", extreme)
-        )
+        where = "; ".join(sorted(named)) or "non-finite values"
+        out.append(_finding("extreme_values", f"{where}: {_steps_text(extreme)}", extreme))
 
     key = (emb, d.control_interface)
-    fit = episode_lag_fit(d, cfg.max_lag)
     if fit is not None and key in ref.lag:
         expected = ref.lag[key]
         at_ref = fit.at(expected)
