@@ -1,0 +1,137 @@
+"""Executing one decision: the policy's chunk prefix, the simulated operator's expert, or a correction.
+
+Every env step is recorded with an ``rl`` extras group (per step: decision index, step within the
+chunk, the VLWA reference action row, the executed canonical row, the decision's low-dim residual,
+intervention flag and operator, model and residual versions (-1: none), phase, step reward). The
+slot's `interrupted` is asked before each step, so a stop, pause or takeover never waits for the end
+of a chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.sim_env.chunk import StepResult, iter_chunk
+from services.sim_env.generate import make_step, observe
+from services.sim_env.rollout.reward import decision_reward
+from services.sim_env.rollout.transitions import (
+    DEFAULT_RESIDUAL_DIMS,
+    DecisionStart,
+    canonical_of_native,
+    knot_residual,
+)
+from shared.canonical import CANONICAL_DIM
+from shared.schemas.act import ActResponse
+from shared.schemas.transition import ObsRef, Transition
+
+if TYPE_CHECKING:
+    from services.sim_env.env import TandemEnv
+    from services.sim_env.rollout.slot import EnvSlot, EpisodeRun
+
+Mode = Literal["policy", "expert", "correction"]
+End = Literal["terminated", "truncated"]
+F32 = NDArray[np.float32]
+# A step source yields the env step's result and, when known without computing it, its canonical row.
+Steps = Iterator[tuple[StepResult, F32 | None]]
+
+
+@dataclass(frozen=True)
+class Decision:
+    transition: Transition
+    end: End | None
+    """How the episode ended with this decision, if it did."""
+
+
+def _chunk_steps(env: TandemEnv, chunk: F32, n: int) -> Steps:
+    for i, result in enumerate(iter_chunk(env, chunk, steps=n)):
+        yield result, chunk[i]
+
+
+def _native_steps(env: TandemEnv, actions: Iterator[NDArray[np.floating]]) -> Steps:
+    for action in actions:
+        yield StepResult(*env.step(np.asarray(action, dtype=np.float32))), None
+
+
+def execute(slot: EnvSlot, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart) -> Decision | None:
+    """Run one decision of `mode`; its transition (None if no step could run, e.g. a stop came first)."""
+    env, cfg = slot.env, slot.cfg
+    info0 = env.last_info
+    assert info0 is not None
+    cam_t = info0["cam_world"]["head"]
+    subtask = int(info0["subtask"])
+    canonical = np.asarray(response.canonical, dtype=np.float32)
+    residual = np.zeros((cfg.residual_knots, len(DEFAULT_RESIDUAL_DIMS)), np.float32)
+    operator = ""
+    if mode == "policy":
+        if response.base_canonical is not None:
+            residual = knot_residual(canonical, start.reference_action, DEFAULT_RESIDUAL_DIMS, cfg.residual_knots)
+        steps, limit = _chunk_steps(env, canonical, min(cfg.chunk_steps, len(canonical))), cfg.chunk_steps
+    elif mode == "expert":
+        op = slot.operator
+        assert op is not None
+        operator = op.name
+        steps, limit = _native_steps(env, (op.action() for _ in range(cfg.chunk_steps))), cfg.chunk_steps
+    else:
+        assert slot.control is not None
+        correction = slot.control.pop_correction()
+        if correction is None:
+            return None
+        operator = correction.operator
+        actions = np.asarray(correction.actions, dtype=np.float32)
+        limit = len(actions)
+        if correction.space == "canonical":
+            steps = _chunk_steps(env, actions, limit)
+        else:
+            steps = _native_steps(env, iter(actions))
+
+    rows: list[F32] = []
+    rewards: list[float] = []
+    last: StepResult | None = None
+    first_t = run.recorder.num_steps
+    for i in range(limit):
+        if slot.interrupted(mode):
+            break
+        before = observe(env, env.last_obs, env.last_info)
+        item = next(steps, None)
+        if item is None:
+            break
+        result, row = item
+        cam = result.info["cam_world"]["head"]
+        if row is None:
+            row = canonical_of_native(env.embodiment, result.info["action"][None], start.state, cam_t, cam[None])[0]
+        ref_row = start.reference_action[i] if i < len(start.reference_action) else np.full(CANONICAL_DIM, np.nan)
+        step = make_step(before, result.info["action"], cam, slot.views, env.task.subtasks)
+        extras = {
+            "decision": run.decisions, "chunk_step": i, "reference": ref_row, "executed": row, "residual": residual,
+            "intervention": mode != "policy", "operator": operator, "model_version": response.model_version,
+            "residual_version": -1 if response.residual_version is None else response.residual_version,
+            "phase": start.phase, "reward": result.reward,
+        }  # fmt: skip
+        run.recorder.write(dataclasses.replace(step, extras={"rl": extras}))
+        rows.append(np.asarray(row, dtype=np.float32))
+        rewards.append(result.reward)
+        last = result
+        if result.terminated or result.truncated:
+            break
+        if mode == "expert" and slot.operator is not None and slot.operator.after_step():
+            break
+    if last is None:
+        return None
+
+    end: End | None = "terminated" if last.terminated else ("truncated" if last.truncated else None)
+    transition = Transition(
+        edge_id=cfg.edge_id, env_id=slot.env_id, episode_id=run.episode_id, step=run.decisions, task=slot.task,
+        embodiment=cfg.embodiment, obs_ref=ObsRef(recording=run.recorder.path.name, step=first_t),
+        state=start.state, embedding=start.embedding, reference_action=start.reference_action,
+        executed_action=np.stack(rows), residual=residual, intervention=mode != "policy",
+        reward=decision_reward(cfg.reward, rewards, bool(last.info["success"])), done=end is not None,
+        truncated=end == "truncated", progress=float(last.info["progress"]), subtask=subtask, phase=start.phase,
+        model_version=response.model_version, residual_version=response.residual_version,
+    )  # fmt: skip
+    return Decision(transition, end)

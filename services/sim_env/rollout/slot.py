@@ -1,0 +1,345 @@
+"""One environment of a rollout worker, run on its own thread: episodes of decisions.
+
+Each decision: wait until the env may move (`_ready`: router reachable, not paused or stopped, and
+under a takeover only with something to execute), observe, ``POST /act``, execute up to K steps of
+the policy's chunk, of the simulated operator's expert, or of an operator's correction (`execute`),
+record every step, and queue the decision's `Transition` until the next decision completes it. At the
+episode's end: the last transition, the recording closed, an `EpisodeSummary`. A stop (worker
+shutdown) cuts the episode short: recorded as incomplete, summary ``complete=False, success=False``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from services.sim_env import make_env
+from services.sim_env.generate import present_views
+from services.sim_env.registration import env_id as gym_env_id
+from services.sim_env.rollout.control import ControlState, ControlView
+from services.sim_env.rollout.execute import Decision, Mode, execute
+from services.sim_env.rollout.link import Link
+from services.sim_env.rollout.operator import EdgeOperatorAPI, SimOperator
+from services.sim_env.rollout.policy import PolicyLink
+from services.sim_env.rollout.recorder import EpisodeRecorder
+from services.sim_env.rollout.stages import current_phase
+from services.sim_env.rollout.transitions import DecisionStart, TransitionQueue
+from services.sim_env.settings import SimSettings
+from shared import keys
+from shared.recording import EpisodeMeta, Outcome
+from shared.schemas.act import ActResponse
+from shared.schemas.transition import EpisodeSummary, Transition
+
+if TYPE_CHECKING:
+    from services.sim_env.env import TandemEnv
+
+log = logging.getLogger(__name__)
+
+PRODUCER = "services.sim_env.rollout"
+_RELEASE_RETRY_S = 1.0
+
+
+def episode_seed(base: int, env_index: int, n: int) -> int:
+    """Variation seed of episode `n` of env `env_index` (distinct across envs, episodes and base seeds)."""
+    return int(np.random.SeedSequence([base, env_index, n]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+@dataclass
+class EpisodeRun:
+    """What one episode accumulates while it runs."""
+
+    episode_id: str
+    seed: int
+    recorder: EpisodeRecorder
+    started_at: datetime
+    queue: TransitionQueue = field(default_factory=TransitionQueue)
+    decisions: int = 0
+    interventions: int = 0
+    intervention_steps: int = 0
+    last_intervention: bool = False
+    model_version: int = 0
+    residual_version: int | None = None
+
+
+class EnvSlot:
+    """Env `index` of a worker: owns its env, policy link, control state and simulated operator."""
+
+    def __init__(self, index: int, settings: SimSettings, link: Link, stop: threading.Event, directory: Path) -> None:
+        self.index = index
+        self.cfg = settings
+        self.env_id = f"{settings.node_id}.{index}"
+        self.task = settings.tasks[index % len(settings.tasks)]
+        self.link = link
+        self.stop = stop
+        self.directory = directory
+        self.env: TandemEnv
+        self.views: tuple[str, ...] = ()
+        self.control: ControlState | None = None
+        self.policy: PolicyLink | None = None
+        self.operator: SimOperator | None = None
+        self.error: BaseException | None = None
+        self.versions: tuple[int, int | None] | None = None
+        """(model, residual) versions of the last answer from the inference service."""
+        self._lock = threading.Lock()
+        self._stats: Counter[str] = Counter()
+        self.ready = threading.Event()
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self._run, name=f"env-{self.env_id}", daemon=True)
+
+    # ---- thread ------------------------------------------------------------------------------------
+
+    def start(self) -> EnvSlot:
+        self.thread.start()
+        return self
+
+    def _count(self, **deltas: float) -> None:
+        with self._lock:
+            self._stats.update(deltas)
+
+    def stats(self) -> dict[str, float]:
+        with self._lock:
+            out = dict(self._stats)
+        view = self.control.view() if self.control is not None else None
+        if view is not None:
+            out.update(estopped=float(view.estopped), paused=float(view.paused), takeover=float(bool(view.takeover)))
+        return out
+
+    def _setup(self) -> None:
+        cfg = self.cfg
+        # The env (and its GL context) is created and used on this thread only.
+        self.env = make_env(cfg.embodiment, self.task, cfg.split, image_size=cfg.image_size, max_steps=cfg.max_steps)
+        self.control = ControlState(self.env_id, self.env.embodiment.native_dim)
+        self.policy = PolicyLink(
+            cfg.inference_url, client_id=self.env_id, adapter=cfg.edge_id if cfg.use_residual else None,
+            stop=self.stop, timeout_s=cfg.act_timeout_s, retry_for_s=cfg.act_retry_s,
+            adapter_retry_s=cfg.adapter_retry_s,
+        )  # fmt: skip
+        if cfg.operator.enabled:
+            token = cfg.secrets.operator_token
+            api = EdgeOperatorAPI(
+                cfg.operator.api_url, token.get_secret_value() if token else None, cfg.operator.http_timeout_s
+            )
+            self.operator = SimOperator(self.env, self.env_id, api, cfg.operator)
+        # Episode numbers continue after those already recorded, so a restarted worker draws new seeds.
+        self._n = sum(1 for _ in self.directory.glob(f"{self.env_id}-*.mcap"))
+
+    def _run(self) -> None:
+        try:
+            self._setup()
+            self.ready.set()
+            while not self.stop.is_set() and (not self.cfg.episodes or self._stats["episodes"] < self.cfg.episodes):
+                self._episode()
+        except BaseException as exc:
+            self.error = exc
+            log.exception("%s failed; stopping the worker", self.env_id)
+            self.stop.set()
+        finally:
+            self.ready.set()
+            self.done.set()
+            for closable in (self.policy, self.operator.api if self.operator else None, self.env):
+                if closable is not None:
+                    closable.close()
+
+    # ---- episodes ----------------------------------------------------------------------------------
+
+    def _episode(self) -> None:
+        env, cfg = self.env, self.cfg
+        seed = episode_seed(cfg.seed, self.index, self._n)
+        _, info = env.reset(seed=seed)
+        self.views = present_views(info)
+        episode_id = f"{self.env_id}-{self._n:06d}-{seed:x}"
+        self._n += 1
+        started = datetime.now(UTC)
+        recording = self.directory / f"{episode_id}.mcap"
+        meta = EpisodeMeta(
+            source=cfg.edge_id, embodiment=cfg.embodiment, task=self.task, split=cfg.split, seed=seed,
+            views=self.views, image_size=cfg.image_size, dt=env.control_dt,
+            env_id=gym_env_id(cfg.embodiment, self.task), subtask_labels=env.task.subtasks,
+            variation=info["variation"], object_attributes=info["object_attributes"], producer=PRODUCER,
+            info={"edge_id": cfg.edge_id, "env_id": self.env_id, "episode_id": episode_id, "node_id": cfg.node_id,
+                  "chunk_steps": cfg.chunk_steps, "reward": cfg.reward},
+        )  # fmt: skip
+        provisional = self._summary(episode_id, seed, recording.name, started, steps=0, complete=False)
+        run = EpisodeRun(episode_id, seed, EpisodeRecorder(recording, meta, provisional), started)
+        if self.operator is not None:
+            self.operator.new_episode()
+        end = "cut"
+        try:
+            while True:
+                mode = self._ready()
+                if mode is None:
+                    break
+                assert self.policy is not None
+                response = self.policy.act(
+                    embodiment=cfg.embodiment, instruction=str(env.last_obs["instruction"]),
+                    state=env.last_obs["state"], views={v: env.last_obs[v] for v in env.embodiment.views},
+                    episode_id=episode_id, step=run.decisions,
+                )  # fmt: skip
+                if response is None:
+                    break
+                decision = self._decide(run, mode, response)
+                if decision is not None and decision.end:
+                    end = decision.end
+                    break
+        finally:
+            self._finish(run, end)
+
+    def _decide(self, run: EpisodeRun, mode: Mode, response: ActResponse) -> Decision | None:
+        env = self.env
+        start = DecisionStart(
+            state=np.asarray(env.last_obs["state"], dtype=np.float32),
+            embedding=np.asarray(response.embedding or [], dtype=np.float32),
+            reference_action=np.asarray(response.base_canonical or response.canonical, dtype=np.float32),
+            phase=current_phase(env),
+        )
+        previous = run.queue.complete(start)
+        if previous is not None:
+            self._send(previous)
+        decision = execute(self, run, mode, response, start)
+        if decision is None:  # stopped before a single step: nothing happened, ask again
+            return None
+        t = decision.transition
+        run.decisions += 1
+        run.model_version, run.residual_version = t.model_version, t.residual_version
+        self.versions = (t.model_version, t.residual_version)
+        steps = len(t.executed_action)
+        if t.intervention:
+            run.interventions += int(not run.last_intervention)
+            run.intervention_steps += steps
+        run.last_intervention = t.intervention
+        self._count(decisions=1, steps=steps, intervention_steps=steps if t.intervention else 0)
+        if not t.intervention and self.operator is not None:
+            self.operator.observe(t.progress)
+        ready = run.queue.hold(t)
+        if ready is not None:
+            self._send(ready)
+        return decision
+
+    def _send(self, t: Transition) -> None:
+        self.link.send(keys.transitions(self.cfg.edge_id, self.env_id), t)
+        self._count(transitions=1)
+
+    def _finish(self, run: EpisodeRun, end: str) -> None:
+        info = self.env.last_info
+        assert info is not None
+        complete = end != "cut"
+        success = complete and bool(info["success"])
+        if not complete:
+            run.queue.drop()
+        summary = self._summary(
+            run.episode_id, run.seed, run.recorder.path.name, run.started_at, steps=run.recorder.num_steps,
+            complete=complete, success=success, task_score=float(info["task_score"]) if complete else None,
+            interventions=run.interventions, intervention_steps=run.intervention_steps,
+            model_version=run.model_version, residual_version=run.residual_version,
+        )  # fmt: skip
+        outcome = Outcome(
+            task_score=float(info["task_score"]), success=success, moved_object=info["moved_object"],
+            subtasks_done=tuple(bool(x) for x in info["subtasks_done"]),
+        )  # fmt: skip
+        run.recorder.close(summary, outcome)
+        self.link.send(keys.episodes(self.cfg.edge_id, self.env_id), summary)
+        self._count(episodes=1, successes=int(success), incomplete=int(not complete), interventions=run.interventions)
+        log.info(
+            "%s: episode %s %s after %d steps (score %.0f, %d interventions)", self.env_id, run.episode_id,
+            "succeeded" if success else ("failed" if complete else "was cut short"), summary.steps,
+            summary.task_score, run.interventions,
+        )  # fmt: skip
+        self._release_own_takeover()
+
+    def _summary(
+        self, episode_id: str, seed: int, recording: str, started: datetime, *, steps: int, complete: bool,
+        success: bool = False, task_score: float | None = None, interventions: int = 0, intervention_steps: int = 0,
+        model_version: int = 0, residual_version: int | None = None,
+    ) -> EpisodeSummary:  # fmt: skip
+        return EpisodeSummary(
+            edge_id=self.cfg.edge_id, env_id=self.env_id, episode_id=episode_id, task=self.task,
+            embodiment=self.cfg.embodiment, split=self.cfg.split, seed=seed, steps=steps,
+            task_score=task_score or 0.0, success=success, complete=complete, interventions=interventions,
+            intervention_steps=intervention_steps, recording=recording, model_version=model_version,
+            residual_version=residual_version, started_at=started, ended_at=datetime.now(UTC),
+        )  # fmt: skip
+
+    # ---- who may move the robot --------------------------------------------------------------------
+
+    def _ready(self) -> Mode | None:
+        """Block until the env may take a decision; returns how, or None once the worker stops."""
+        assert self.control is not None
+        op = self.operator
+        last_release = 0.0
+        while not self.stop.is_set():
+            if not self.link.up():  # no route for an emergency stop: do not move
+                self.stop.wait(0.1)
+                continue
+            view = self.control.view()
+            if view.halted:
+                self.control.wait_for(lambda v: not v.halted, 0.5)
+                continue
+            if view.takeover is None:
+                if op is not None and op.expert is not None:
+                    op.end()  # released
+                return self._maybe_take_over()
+            if op is not None and view.takeover == op.name:
+                if op.driving:
+                    return "expert"
+                # Our takeover, and its goal is met (or it outlived its episode): hand back through the edge.
+                if time.monotonic() - last_release > _RELEASE_RETRY_S:
+                    last_release = time.monotonic()
+                    op.request_release()
+                self.control.wait_for(lambda v, name=op.name: v.takeover != name, 0.5)
+                continue
+            if op is not None and op.expert is not None:
+                op.end()  # a human operator took the env from the simulated one
+            if view.queued:
+                return "correction"
+            # Under a takeover with nothing to execute, the robot holds its pose.
+            self.control.wait_for(lambda v, seen=view: _changed(v, seen), 0.5)
+        return None
+
+    def _maybe_take_over(self) -> Mode:
+        op = self.operator
+        if op is None or (reason := op.reason()) is None:
+            return "policy"
+        assert self.control is not None
+        if op.request_takeover(reason):
+            view = self.control.wait_for(lambda v: v.takeover == op.name, self.cfg.operator.confirm_timeout_s)
+            if view.takeover == op.name:
+                op.begin()
+                log.info("%s: %s took over (%s)", self.env_id, op.name, reason)
+                return "expert"
+            op.unconfirmed()
+        return "policy"
+
+    def _release_own_takeover(self) -> None:
+        """An episode ended under the simulated operator's takeover: release it before the next one."""
+        op, control = self.operator, self.control
+        if op is None or control is None or control.view().takeover != op.name:
+            return
+        if op.request_release():
+            control.wait_for(lambda v: v.takeover != op.name, self.cfg.operator.confirm_timeout_s)
+        op.end()
+
+    def interrupted(self, mode: Mode) -> bool:
+        """Must the chunk being executed stop before its next step?"""
+        if self.stop.is_set() or not self.link.up():
+            return True
+        assert self.control is not None
+        view = self.control.view()
+        if view.halted:
+            return True
+        if mode == "policy":
+            return view.takeover is not None
+        if mode == "expert":
+            return self.operator is None or view.takeover != self.operator.name
+        return view.takeover is None
+
+
+def _changed(v: ControlView, seen: ControlView) -> bool:
+    return v.queued > 0 or v.takeover != seen.takeover or v.halted
