@@ -40,6 +40,7 @@ class Transition(BaseModel):
     intervention: bool
     reward: float
     done: bool
+    truncated: bool = Field(False, description="done because the step limit ended the episode, not success")
     progress: float = Field(ge=0.0, le=1.0)
     subtask: int = Field(ge=0)
     phase: str = Field(description="task phase, for gating the residual policy")
