@@ -62,9 +62,9 @@ class EpisodeDigest:
     frames: dict[str, FrameStats]
     """Views with a recorded camera channel (a missing one is the schema check's business)."""
     depth_change: dict[str, F64]
-    """Views with a recorded depth channel -> (T,) share of pixels whose depth changed by >= 1 mm
-    since the previous step: a second sensor of the same camera, to tell a frozen colour stream
-    from a scene that really stands still."""
+    """Views with a recorded depth channel -> (T,) share of pixels whose depth moved since the
+    previous step (`depth_change`): a second sensor of the same camera, to tell a frozen colour
+    stream from a scene that really stands still."""
     camera_motion: dict[str, F64]
     """Recorded views with camera poses -> (T,) how far the camera moved since the previous step:
     max(translation / 1 cm, rotation / 0.02 rad); 0 at step 0, NaN where a pose is missing."""
@@ -103,15 +103,20 @@ def control_interface(meta: EpisodeMeta) -> str:
     return str(value)
 
 
+DEPTH_MOTION_M = 0.005
+"""A pixel's depth must move this far to count as scene motion: a camera creeping a millimetre over a
+flat surface shifts many depths by 1-2 mm while its colour image stays bit-identical."""
+
+
 def depth_change(depth: NDArray[np.float32]) -> F64:
-    """(T, S, S) metres (NaN = no depth) -> (T,) share of pixels whose depth changed by >= 1 mm
-    (or appeared / vanished) since the previous step; 0 at step 0."""
+    """(T, S, S) metres (NaN = no depth) -> (T,) share of pixels whose depth moved by at least
+    `DEPTH_MOTION_M` (or appeared / vanished) since the previous step; 0 at step 0."""
     out = np.zeros(len(depth))
     if len(depth) < 2:
         return out
     a, b = depth[1:], depth[:-1]
     with np.errstate(invalid="ignore"):
-        moved = np.abs(a - b) >= 0.001 - 1e-6
+        moved = np.abs(a - b) >= DEPTH_MOTION_M
     moved |= np.isnan(a) != np.isnan(b)
     out[1:] = moved.reshape(len(a), -1).mean(axis=1)
     return out

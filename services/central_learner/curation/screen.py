@@ -48,10 +48,11 @@ class ScreenConfig:
     """Mean absolute intensity by which a frame departs from both neighbours beyond their own difference."""
     frozen_steps: int = 3
     """A view that repeats its previous frame this many steps in a row ..."""
-    frozen_depth_share: float = 0.01
+    frozen_depth_share: float = 0.002
     frozen_camera_motion: float = 0.3
-    """... while the view's depth changes (this share of pixels per step) or, without depth, its camera
-    moves this far (units of 1 cm / 0.02 rad), make a frozen view."""
+    """... while the view's depth moves (this share of pixels per step moving >= 5 mm) or its camera
+    moves this far (units of 1 cm / 0.02 rad) make a frozen view. Generated data: natural repeats
+    reach 0.0003 and 0.16, frozen ones start at 0.007 and 1.2."""
     static_steps: int = 8
     """State and every view repeat the previous step this many steps in a row: a stall."""
     inactivity_s: float = 4.0
@@ -197,19 +198,17 @@ def _run_edges(mask: B) -> list[tuple[int, int]]:
 def _frozen_view(d: EpisodeDigest, view: str, runs: B, cfg: ScreenConfig) -> B:
     """The repeated frames of ``runs`` (runs of repeats in one view) that should have changed.
 
-    With a depth channel for the view the answer is its depth: the same camera's second sensor saw
-    the scene change while the colour image stood still. Without depth, only a camera that moved
-    during the run proves it (a moving camera always sees a new image); a still camera without depth
-    may legitimately see nothing move (the wrist camera of an idle arm) and is not judged."""
+    Two witnesses from the same camera: its pose (a camera that moved always sees a new image) and
+    its depth channel (the scene moved in front of it while the colour image stood still). Without
+    either, a still camera may legitimately see nothing move (the wrist camera of an idle arm), so
+    the run is not judged."""
     depth = d.depth_change.get(view)
     cam = d.camera_motion.get(view)
     out = np.zeros(d.num_steps, dtype=bool)
     for start, end in _run_edges(runs):
-        if depth is not None and len(depth) == d.num_steps:
-            # A few pixels flip between millimetres as a still robot settles; a moving scene moves many.
-            out[start:end] = float(np.mean(depth[start:end])) > cfg.frozen_depth_share
-        elif cam is not None and len(cam) == d.num_steps:
-            out[start:end] = float(np.nansum(cam[start:end])) > cfg.frozen_camera_motion
+        moved = cam is not None and len(cam) == d.num_steps and np.nansum(cam[start:end]) > cfg.frozen_camera_motion
+        seen = depth is not None and len(depth) == d.num_steps and np.mean(depth[start:end]) > cfg.frozen_depth_share
+        out[start:end] = bool(moved or seen)
     return out
 
 
