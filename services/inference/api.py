@@ -15,7 +15,7 @@ from pydantic import BaseModel, Field
 from services.inference.errors import ActError
 from services.inference.inputs import decode_views, make_job, needs_decoding
 from services.inference.runtime import Runtime
-from services.inference.serving import AdapterMismatchError
+from services.inference.serving import AdapterMismatchError, NonFiniteOutputError
 from services.inference.wire import (
     ACT_OPENAPI,
     encode_response,
@@ -67,6 +67,8 @@ async def act(request: Request, runtime: RuntimeDep) -> Response:
         outcome, queue_s = await runtime.batcher.submit(job)
     except AdapterMismatchError as exc:
         raise ActError(409, "adapter_mismatch", f"residual_adapter: {exc}", field="residual_adapter") from None
+    except NonFiniteOutputError as exc:
+        raise ActError(422, "non_finite_output", f"state: {exc}", field="state") from None
     except Exception as exc:
         raise ActError(500, "model_error", f"the policy failed on this request: {type(exc).__name__}: {exc}") from None
     total_ms = (time.perf_counter() - t0) * 1000

@@ -57,6 +57,7 @@ def make_job(
             raise ActError(409, "adapter_mismatch", f"residual_adapter: {name!r}: {problem}", field="residual_adapter")
     return Job(
         PolicyRequest(views, request.instruction, np.asarray(request.state, dtype=np.float64), request.embodiment),
+        mode=request.mode,
         seed=request.seed,
         adapter=name,
         camera_world=camera_world,

@@ -60,6 +60,10 @@ class AdapterMismatchError(ValueError):
     """A residual adapter that does not fit the served VLWA (other horizon or embedding size)."""
 
 
+class NonFiniteOutputError(ValueError):
+    """The policy produced NaN or inf for a request (inputs far outside any physical range do this)."""
+
+
 def adapter_mismatch(adapter: Adapter, served: Served) -> str | None:
     """Why `adapter` cannot refine `served`'s chunks, or None if it can."""
     cfg, policy = adapter.actor.config, served.policy.config
@@ -102,6 +106,7 @@ class Job:
     """A validated, decoded request, ready for the policy."""
 
     request: PolicyRequest
+    mode: Literal["eval", "explore"] = "eval"
     seed: int | None = None
     adapter: str | None = None
     camera_world: NDArray[np.float64] | None = None
@@ -138,6 +143,10 @@ def run_batch(
         canonical, residual_version = (result.canonical, None) if ref is None else ref  # type: ignore[misc]
         native = result.native if ref is None else served.policy.action_space.native(emb, canonical, job.request.state)
         world = None if job.camera_world is None else native_to_world(emb, native, job.camera_world)
+        # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
+        if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):
+            outcomes.append(NonFiniteOutputError("the policy produced non-finite actions (state values out of range?)"))
+            continue
         outcomes.append(
             Outcome(
                 native=native,
@@ -205,6 +214,7 @@ def _residuals(
             np.stack([r.embedding for r in rs]),
             np.stack(states),
             np.stack([r.mask for r in rs]),
+            explore=np.array([jobs[i].mode == "explore" for i in idx]),
         )
         for k, i in enumerate(idx):
             out[i] = (refined[k], adapter.version)
