@@ -32,7 +32,14 @@ import numpy as np
 from services.sim_env import make_env
 from services.sim_env.env import TandemEnv
 
-DEFAULT_ENVS = ("arm7:cube_in_bin", "biarm:cube_in_bin", "arm7:peg_in_hole", "arm7:drawer_stow")
+DEFAULT_ENVS = (
+    "arm7:cube_in_bin",
+    "arm7:block_on_mat",
+    "arm7:peg_in_hole",
+    "arm7:drawer_stow",
+    "biarm:cube_in_bin",
+    "biarm:cubes_in_bin",
+)
 
 
 def record(env: TandemEnv, seed: int) -> tuple[list[np.ndarray], list[np.ndarray], float]:

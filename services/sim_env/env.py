@@ -91,6 +91,10 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
         lo, hi = self.robot.action_bounds()
         self.action_space = spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         slo, shi = self.robot.state_bounds()
+        self._state_lo, self._state_hi = (
+            slo.astype(np.float32).astype(np.float64),
+            shi.astype(np.float32).astype(np.float64),
+        )
         image = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = spaces.Dict(
             {
@@ -212,8 +216,7 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
                 depths[v] = None
                 cams[v] = None
         state = self.bound_robot.state()
-        lo, hi = self.observation_space["state"].low, self.observation_space["state"].high
-        obs["state"] = np.clip(state, lo, hi).astype(np.float32)
+        obs["state"] = np.clip(state, self._state_lo, self._state_hi).astype(np.float32)
         obs["instruction"] = self.instruction
         n_done = sum(self._done)
         info = {

@@ -28,6 +28,7 @@ raw physics + rendering (`benchmarks/sim_throughput.py`; numbers in docs/sim.md)
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Literal
 
@@ -45,6 +46,24 @@ POSTURE_WEIGHT = 1e-3
 DAMPING = 1e-4
 _CONSTRAINT_SLACK = 1e-9
 """Keeps the KKT matrix invertible at singular configurations (the constraint then yields a little)."""
+
+
+@functools.cache
+def _arm_spec_xml() -> str:
+    spec = mujoco.MjSpec.from_file(str(ARM_XML))
+    # The fingers do not move the tool frame: without them the problem has exactly the 7 arm joints.
+    for name in ("finger_a", "finger_b"):
+        spec.delete(spec.body(name))
+    for act in list(spec.actuators):
+        if act.name.startswith("finger"):
+            spec.delete(act)
+    spec.compile()
+    return spec.to_xml()
+
+
+def arm_kinematics_model() -> mujoco.MjModel:
+    """`assets/arm.xml` without its fingers (nq = nv = 7), a fresh model per call."""
+    return mujoco.MjModel.from_xml_string(_arm_spec_xml())
 
 
 class ArmIK:
@@ -66,7 +85,7 @@ class ArmIK:
         if solver not in ("kkt", "mink"):
             raise ValueError(f"solver must be 'kkt' or 'mink', got {solver!r}")
         self.solver = solver
-        self.model = mujoco.MjModel.from_xml_path(str(ARM_XML))
+        self.model = arm_kinematics_model()
         self.data = mujoco.MjData(self.model)
         self.max_iters = max_iters
         self.pos_tol = pos_tol
@@ -76,12 +95,13 @@ class ArmIK:
         self.posture_weight = posture_weight
         self._home = np.asarray(home, dtype=np.float64).copy()
         self._elbow_target = np.asarray(elbow, dtype=np.float64).copy()
-        self._lo = self.model.jnt_range[:N_ARM_JOINTS, 0].copy()
-        self._hi = self.model.jnt_range[:N_ARM_JOINTS, 1].copy()
+        self._lo = self.model.jnt_range[:, 0].copy()
+        self._hi = self.model.jnt_range[:, 1].copy()
         self._tcp = self.model.site("tcp").id
         self._elbow = self.model.body("link4").id
-        nv = self.model.nv
-        self._jp, self._jr, self._je = np.zeros((3, nv)), np.zeros((3, nv)), np.zeros((3, nv))
+        # Row blocks of one (6, 7) array, so MuJoCo writes the tool Jacobian in place.
+        self._jt = np.zeros((6, N_ARM_JOINTS))
+        self._je = np.zeros((3, N_ARM_JOINTS))
         self._kkt = np.zeros((N_ARM_JOINTS + 6, N_ARM_JOINTS + 6))
         self._kkt[N_ARM_JOINTS:, N_ARM_JOINTS:] = -_CONSTRAINT_SLACK * np.eye(6)
         self._rhs = np.zeros(N_ARM_JOINTS + 6)
@@ -95,25 +115,20 @@ class ArmIK:
             self._elbow_task = mink.FrameTask("link4", "body", position_cost=elbow_weight, orientation_cost=0.0)
             self._elbow_task.set_target(mink.SE3.from_translation(self._elbow_target))
             self._posture = mink.PostureTask(self.model, cost=posture_weight)
-            self._posture.set_target(self._full(self._home))
+            self._posture.set_target(self._home)
         self.reset(self._home)
-
-    def _full(self, arm_q: NDArray[np.float64]) -> NDArray[np.float64]:
-        q = np.zeros(self.model.nq)
-        q[:N_ARM_JOINTS] = arm_q
-        return q
 
     @property
     def q(self) -> NDArray[np.float64]:
         """(7,) the current solution."""
-        return self.data.qpos[:N_ARM_JOINTS].copy()
+        return self.data.qpos.copy()
 
     def reset(self, arm_q: NDArray[np.float64]) -> None:
         """Warm start from the measured joints (start of an episode)."""
         self._set(np.asarray(arm_q, dtype=np.float64))
 
     def _set(self, arm_q: NDArray[np.float64]) -> None:
-        self.data.qpos[:N_ARM_JOINTS] = arm_q
+        self.data.qpos[:] = arm_q
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)
         if self.solver == "mink":
@@ -132,11 +147,10 @@ class ArmIK:
 
     def _kkt_step(self) -> NDArray[np.float64]:
         m, d, n = self.model, self.data, N_ARM_JOINTS
-        mujoco.mj_jacSite(m, d, self._jp, self._jr, self._tcp)
-        mujoco.mj_jacBody(m, d, self._je, None, self._elbow)
-        J = np.vstack((self._jp[:, :n], self._jr[:, :n]))
-        Je = self._je[:, :n]
-        q = d.qpos[:n]
+        J, Je = self._jt, self._je
+        mujoco.mj_jacSite(m, d, J[:3], J[3:], self._tcp)
+        mujoco.mj_jacBody(m, d, Je, None, self._elbow)
+        q = d.qpos
         w_e2, w_p2 = self.elbow_weight**2, self.posture_weight**2
         K = self._kkt
         K[:n, :n] = w_e2 * (Je.T @ Je)
@@ -154,7 +168,7 @@ class ArmIK:
         except mink.NoSolutionFound:
             # Singular constraint (e.g. arm stretched out): fall back to the tool pose as a soft task.
             dq = mink.solve_ik(self._config, [self._frame, *tasks], 1.0, "daqp", damping=1e-3, limits=[])
-        return dq[:N_ARM_JOINTS]
+        return dq
 
     def solve(self, target_base: NDArray[np.float64]) -> NDArray[np.float64]:
         """(4, 4) tcp target in the base frame -> (7,) joint targets (best effort if unreachable)."""
@@ -169,7 +183,7 @@ class ArmIK:
             if biggest > self.max_step:
                 dq *= self.max_step / biggest
             # Hinge joints: the configuration is the joint vector, so integrating is adding.
-            self._set(np.clip(self.data.qpos[:N_ARM_JOINTS] + dq, self._lo, self._hi))
+            self._set(np.clip(self.data.qpos + dq, self._lo, self._hi))
             e = self._tool_error()
             if e[:3] @ e[:3] < self.pos_tol**2 and e[3:] @ e[3:] < self.rot_tol**2:
                 break

@@ -236,6 +236,7 @@ class BoundArms:
         if self._cam is None:
             self._cam = camera_world(self.data, self.head_cam)
             self._cam_inv = se3_inverse(self._cam)
+            self._base_from_cam = {arm.side: arm.base_inv @ self._cam for arm in self.arms}
         return self._cam
 
     def _tcp_world(self, arm: _ArmHandles) -> F64:
@@ -248,18 +249,19 @@ class BoundArms:
             block = out[arm.native]
             block[:7] = self.data.qpos[arm.qpos]
             block[7:13] = pose6(self._cam_inv @ self._tcp_world(arm))
-            block[13] = np.clip(self.data.qpos[arm.finger_qpos].sum() / (2 * FINGER_TRAVEL), 0.0, 1.0)
+            opening = float(self.data.qpos[arm.finger_qpos].sum()) / (2 * FINGER_TRAVEL)
+            block[13] = min(1.0, max(0.0, opening))
         return out
 
     def apply(self, action: F64) -> F64:
-        cam = self._cam_world()
+        self._cam_world()
         executed = np.array(action, dtype=np.float64)
         for arm in self.arms:
             block = executed[arm.native]
-            q = arm.ik.solve(arm.base_inv @ cam @ pose6_matrix(block[7:13]))
+            q = arm.ik.solve(self._base_from_cam[arm.side] @ pose6_matrix(block[7:13]))
             block[:7] = q
             self.data.ctrl[arm.ctrl] = q
-            self.data.ctrl[arm.finger_ctrl] = np.clip(block[13], 0.0, 1.0) * FINGER_TRAVEL
+            self.data.ctrl[arm.finger_ctrl] = min(1.0, max(0.0, float(block[13]))) * FINGER_TRAVEL
         return executed
 
     def ee_world(self) -> dict[str, F64]:
