@@ -38,12 +38,12 @@ class Synth:
     camera_times: dict[str, NDArray[np.int64]] = field(default_factory=dict)
 
     @property
-    def T(self) -> int:
+    def num_steps(self) -> int:
         return len(self.state)
 
     def write(self, path: Path) -> Path:
         with EpisodeWriter(path, self.meta, omit_topics=self.omit_topics) as w:
-            for t in range(self.T):
+            for t in range(self.num_steps):
                 w.write_step(
                     Step(
                         state=self.state[t],
@@ -52,7 +52,7 @@ class Synth:
                         instruction=self.instruction[t],
                         subtask=0,
                         subtask_label="reach",
-                        progress=t / self.T,
+                        progress=t / self.num_steps,
                         subtasks_done=(False,),
                         confidence=None if self.confidence is None else float(self.confidence[t]),
                     ),
@@ -67,7 +67,13 @@ def _min_jerk(a: NDArray[np.float64], b: NDArray[np.float64], n: int) -> NDArray
     return a + (b - a) * (10 * s**3 - 15 * s**4 + 6 * s**5)
 
 
-def _draw(ee: NDArray[np.float64], red: NDArray[np.float64], blue: NDArray[np.float64], view: str, rng):  # noqa: ANN001
+def _draw(
+    ee: NDArray[np.float64],
+    red: NDArray[np.float64],
+    blue: NDArray[np.float64],
+    view: str,
+    rng: np.random.Generator,
+) -> NDArray[np.uint8]:
     """One frame: table plane (x, y in [0.3, 0.6] x [-0.25, 0.25]) seen from above or from the side."""
     yy, xx = np.mgrid[0:S, 0:S]
     base = 150 + 25 * np.sin(xx / 2.5) * np.cos(yy / 3.0) + rng.normal(0, 1.5, (S, S))
@@ -94,23 +100,22 @@ def make_synth(seed: int = 0, T: int = 60, task: str = "red_cube_in_bin", contro
     blue = np.array([rng.uniform(0.35, 0.5), rng.uniform(0.02, 0.1), 0.02])
     bin_pos = np.array([0.55, 0.15, 0.05])
     start = np.array([0.35, 0.0, 0.3])
+    above_red, above_bin = red + np.array([0, 0, 0.02]), bin_pos + np.array([0, 0, 0.1])
     n1 = T // 3
     n2 = T // 3
     ee = np.concatenate(
         [
-            _min_jerk(start, red + [0, 0, 0.02], n1),
-            _min_jerk(red + [0, 0, 0.02], bin_pos + [0, 0, 0.1], n2),
-            _min_jerk(bin_pos + [0, 0, 0.1], start, T - n1 - n2),
+            _min_jerk(start, above_red, n1),
+            _min_jerk(above_red, above_bin, n2),
+            _min_jerk(above_bin, start, T - n1 - n2),
         ]
     )
     gripper = np.where((np.arange(T) >= n1) & (np.arange(T) < n1 + n2), 0.0, 1.0)
     joints = np.stack([np.sin(ee @ w) for w in rng.normal(0, 2, (7, 3))], axis=1)
     state = np.concatenate([joints, ee, np.zeros((T, 3)), gripper[:, None]], axis=1)
     action = np.concatenate([state[1:], state[-1:]])  # the controller reaches its target in one step
-    red_path = np.where(
-        ((np.arange(T) >= n1) & (np.arange(T) < n1 + n2))[:, None], ee - [0, 0, 0.02], np.nan
-    )
-    red_path[: n1] = red
+    red_path = np.where(((np.arange(T) >= n1) & (np.arange(T) < n1 + n2))[:, None], ee - [0, 0, 0.02], np.nan)
+    red_path[:n1] = red
     red_path[n1 + n2 :] = bin_pos
     images = {v: np.stack([_draw(ee[t], red_path[t], blue, v, rng) for t in range(T)]) for v in VIEWS}
     meta = EpisodeMeta(
