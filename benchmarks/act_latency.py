@@ -1,0 +1,130 @@
+"""POST /act latency: the in-process policy call (the floor), HTTP at concurrency 1/4/16/64, p99 during swaps.
+
+Starts a Zenoh router, a redis-server with the central learner's publisher and `python -m services.inference`
+(random init, default settings) as a child process; this process is the load (closed-loop clients of
+`shared.inference_client.AsyncInferenceClient`, msgpack, 64x64 raw views, arm7). Then:
+
+1. floor: `VLWAPolicy.act_batch` on one request in this process (same architecture), median of many;
+2. HTTP p50/p99 and throughput at 1, 4, 16 and 64 concurrent clients, with the mean batch size the
+   service reports and its own timing split (decode, queue, model) at concurrency 1;
+3. weight swaps under load: at 16 clients, new versions are published through the real publisher; every
+   request in flight between a publish and the first answer from the new version counts as "during the
+   swap" (the fetch over Zenoh, unpacking, loading and the smoke test all fall in that window).
+
+Targets: p50 overhead over the floor <= 3 ms at concurrency 1; throughput at 16 clients >= 3x the
+single-client throughput; p99 during a swap <= 2x the p99 without (at 16 clients). The machine's load
+average is printed first and last: the figures mean little when other work shares the cores.
+
+    .venv/bin/python benchmarks/act_latency.py [--seconds 8] [--swaps 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import time
+
+import numpy as np
+from act_common import ActWorld, Load, act_request, closed_loop, load_average, policy_blob
+
+from shared.vlwa import ActRequest as PolicyRequest
+from shared.vlwa import VLWAPolicy
+
+CONCURRENCY = (1, 4, 16, 64)
+SWAP_CLIENTS = 16
+
+
+def floor_ms(repeats: int = 60) -> float:
+    """Median in-process `act_batch` of one request (decoded views, no HTTP)."""
+    policy = VLWAPolicy.random_init(seed=0)
+    req = act_request()
+    views = {name: np.frombuffer(img.data, np.uint8).reshape(img.shape) for name, img in req.images.items()}
+    one = [PolicyRequest(views, req.instruction, np.asarray(req.state), req.embodiment)]
+    for _ in range(5):
+        policy.act_batch(one)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        policy.act_batch(one)
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1000)
+
+
+async def swaps(world: ActWorld, count: int, seconds_between: float) -> tuple[Load, list[tuple[float, float]]]:
+    """Closed-loop load at SWAP_CLIENTS while `count` new versions are published; returns the load and the
+    (publish, first new answer) windows."""
+    blobs = [policy_blob(seed) for seed in range(1, count + 1)]
+    loop = asyncio.get_running_loop()
+    windows: list[tuple[float, float]] = []
+    stop = asyncio.Event()
+    load_task = asyncio.ensure_future(closed_loop(world.url, act_request(), SWAP_CLIENTS, 0.0, warmup_s=1.0, stop=stop))
+    await asyncio.sleep(1.0 + seconds_between)
+    for blob in blobs:
+        t_pub = loop.time()
+        ann = await asyncio.to_thread(world.publisher.publish_blob, blob)
+        while world.served_version() != ann.manifest.version:
+            await asyncio.sleep(0.02)
+        windows.append((t_pub, loop.time()))
+        await asyncio.sleep(seconds_between)
+    stop.set()
+    return await load_task, windows
+
+
+def during(load: Load, windows: list[tuple[float, float]]) -> np.ndarray:
+    lat = load.latencies_ms
+    sent, done = np.array(load.sent), np.array(load.done)
+    hit = np.zeros(len(sent), bool)
+    for a, b in windows:
+        hit |= (sent <= b) & (done >= a)
+    return lat[hit]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=8.0, help="measured seconds per concurrency level")
+    parser.add_argument("--swaps", type=int, default=3, help="weight swaps under load")
+    args = parser.parse_args()
+    print(f"start: {load_average()}")
+    floor = floor_ms()
+    results: dict[int, Load] = {}
+    with ActWorld() as world:
+        for c in CONCURRENCY:
+            before = world.metrics()
+            results[c] = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds))
+            after = world.metrics()
+            batches = after["tandem_inference_batch_size_count"] - before["tandem_inference_batch_size_count"]
+            items = after["tandem_inference_batch_size_sum"] - before["tandem_inference_batch_size_sum"]
+            results[c].mean_batch = items / max(batches, 1)
+        swap_load, windows = asyncio.run(swaps(world, args.swaps, seconds_between=2.5))
+    base = results[1]
+    print(f"\nin-process policy call (floor): p50 {floor:.1f} ms")
+    print(f"{'clients':>8} {'p50 ms':>8} {'p99 ms':>8} {'req/s':>8} {'batch':>6} {'errors':>7}")
+    for c, r in results.items():
+        print(
+            f"{c:>8} {r.pct(50):>8.1f} {r.pct(99):>8.1f} {r.throughput:>8.1f} {r.mean_batch:>6.1f} {len(r.errors):>7}"
+        )
+    dec, queue, model = np.median(np.array(base.server_ms), axis=0)
+    print(f"server timing at 1 client (median): decode {dec:.2f} ms, queue {queue:.2f} ms, model {model:.1f} ms")
+    swap_lat = during(swap_load, windows)
+    p99_swap = float(np.percentile(swap_lat, 99)) if len(swap_lat) else float("nan")
+    p99_no_swap = results[SWAP_CLIENTS].pct(99)
+    window_s = [b - a for a, b in windows]
+    print(
+        f"swaps at {SWAP_CLIENTS} clients: {len(windows)} swaps, publish-to-served {np.mean(window_s):.2f} s mean, "
+        f"{len(swap_lat)} requests during them, p99 {p99_swap:.1f} ms (without swap {p99_no_swap:.1f} ms), "
+        f"errors {len(swap_load.errors)}, versions seen {sorted(set(swap_load.versions))}"
+    )
+    overhead = base.pct(50) - floor
+    ratio = results[16].throughput / base.throughput
+    print("\ntargets:")
+    print(f"  p50 overhead at 1 client: {overhead:.1f} ms (target <= 3 ms): {'PASS' if overhead <= 3 else 'FAIL'}")
+    print(f"  throughput 16 vs 1 client: {ratio:.2f}x (target >= 3x): {'PASS' if ratio >= 3 else 'FAIL'}")
+    swap_ratio = p99_swap / p99_no_swap
+    print(f"  p99 during swap / without: {swap_ratio:.2f}x (target <= 2x): {'PASS' if swap_ratio <= 2 else 'FAIL'}")
+    errors = sum(len(r.errors) for r in results.values()) + len(swap_load.errors)
+    print(f"  errors: {errors}")
+    print(f"end: {load_average()}")
+
+
+if __name__ == "__main__":
+    main()
