@@ -8,8 +8,10 @@ within a few millimetres, speed within a few per cent). Then runs the whole cura
 truth, which the pipeline never reads.
 
 An episode counts as detected for a kind when the screen reports the matching finding (removal or
-invalid steps); precision counts every episode that got the finding. Targets: precision and recall
->= 0.95 per kind; near-duplicates removed >= 90% while >= 95% of the unique clean episodes are kept.
+invalid steps); precision counts every episode that got the finding. A frozen-view injection that
+hid no visible change (`invisible_freezes`) is left out of that kind's score and reported apart.
+Targets: precision and recall >= 0.95 per kind; near-duplicates removed >= 90% while >= 95% of the
+unique clean episodes are kept.
 
     .venv/bin/python benchmarks/curation_screen.py [--episodes 60] [--keep DIR]
 """
@@ -49,28 +51,67 @@ KIND_TO_REASON: dict[str, Reason] = {
 HUMAN_SKIPS = ("action_spike",)
 DUPLICATE_NOISE = 0.15
 DUPLICATE_KEY = "near_duplicate_of"
+VISIBLE_CHANGE = 0.5
+"""Mean absolute intensity change (0..255) below which a frozen view hid nothing a camera could show."""
+
+
+def _spec(source: str, rate: float) -> CorruptionSpec:
+    return CorruptionSpec({k: rate for k in KINDS if not (source == "human" and k in HUMAN_SKIPS)})
+
+
+def _config(root: Path, g: int, episodes: int, rate: float, seed: int) -> GenerateConfig:
+    source, task = GROUPS[g]
+    # A seed per group, so that each group gets its own corruption plan and scenes.
+    return GenerateConfig(
+        source=source,
+        task=task,
+        episodes=episodes,
+        out=root / f"{source}-{task}",
+        seed=seed + 1000 * g,
+        corrupt=_spec(source, rate),
+        show_progress=False,
+    )
 
 
 def build_corpus(root: Path, episodes: int, rate: float, dup_share: float, seed: int) -> None:
-    for source, task in GROUPS:
-        kinds = [k for k in KINDS if not (source == "human" and k in HUMAN_SKIPS)]
-        spec = CorruptionSpec(dict.fromkeys(kinds, rate))
-        cfg = GenerateConfig(
-            source=source, task=task, episodes=episodes, out=root / f"{source}-{task}", seed=seed, corrupt=spec
-        )
+    for g, (source, task) in enumerate(GROUPS):
+        cfg = _config(root, g, episodes, rate, seed)
         generate(cfg)
-        clean = [i for i, k in enumerate(assign(spec, episodes, seed)) if k is None]
-        picks = np.random.default_rng([seed, 7]).choice(clean, size=round(dup_share * len(clean)), replace=False)
-        env = make_env(source, task, split=cfg.split, seed=seed, image_size=cfg.image_size)
+        clean = [i for i, k in enumerate(assign(cfg.corrupt, episodes, cfg.seed)) if k is None]
+        picks = np.random.default_rng([cfg.seed, 7]).choice(clean, size=round(dup_share * len(clean)), replace=False)
+        env = make_env(source, task, split=cfg.split, seed=cfg.seed, image_size=cfg.image_size)
         noisy = replace(cfg, noise=DUPLICATE_NOISE)
         try:
             for i in sorted(int(p) for p in picks):
-                original = episode_path(cfg, int(i))
-                run = rollout(env, noisy, int(i))  # same episode seed: same scene, a new demonstration
+                original = episode_path(cfg, i)
+                run = rollout(env, noisy, i)  # same episode seed: same scene, a new demonstration
                 run = replace(run, known={**run.known, DUPLICATE_KEY: original.name})
                 write(original.with_name(f"{original.stem}-dup.mcap"), run, run.clip, [])
         finally:
             env.close()
+
+
+def invisible_freezes(root: Path, episodes: int, rate: float, seed: int) -> set[str]:
+    """Frozen-view injections that hid no visible change: replay the clean episode (the generator is
+    deterministic) and compare the frames the freeze replaced with the held one. The wrist camera of
+    an idle arm can change by a hundredth of an intensity level; no screen can see that freeze."""
+    out: set[str] = set()
+    for g, (source, task) in enumerate(GROUPS):
+        cfg = _config(root, g, episodes, rate, seed)
+        plan = assign(cfg.corrupt, episodes, cfg.seed)
+        env = make_env(source, task, split=cfg.split, seed=cfg.seed, image_size=cfg.image_size)
+        try:
+            for i in (i for i, k in enumerate(plan) if k == "frozen_frames"):
+                path = episode_path(cfg, i)
+                injected = read_episode(path, images=False).ground_truth[GROUND_TRUTH_KEY][0]
+                view, held = injected["params"]["view"], injected["params"]["held_step"]
+                frames = [s.images[view].astype(np.int16) for s in rollout(env, cfg, i).clip.steps]
+                hidden = max((np.abs(frames[t] - frames[held]).mean() for t in injected["steps"]), default=0.0)
+                if hidden < VISIBLE_CHANGE:
+                    out.add(f"{path.parent.name}/{path.stem}")
+        finally:
+            env.close()
+    return out
 
 
 def ground_truth(root: Path, record: EpisodeRecord) -> dict:
@@ -81,7 +122,15 @@ def _rate(num: int, den: int) -> str:
     return f"{num / den:.3f}" if den else "  n/a"
 
 
-def score(root: Path, manifest: DatasetManifest) -> bool:
+def _counts(injected: dict[str, str | None], found: dict[str, set[str]], kind: str, ids: set[str]) -> tuple[int, ...]:
+    reason = KIND_TO_REASON[kind]
+    tp = sum(1 for eid in ids if injected[eid] == kind and reason in found[eid])
+    fn = sum(1 for eid in ids if injected[eid] == kind and reason not in found[eid])
+    fp = sum(1 for eid in ids if injected[eid] != kind and reason in found[eid])
+    return tp, fp, fn
+
+
+def score(root: Path, manifest: DatasetManifest, invisible: set[str]) -> bool:
     truth = {e.episode_id: ground_truth(root, e) for e in manifest.episodes}
     injected = {
         eid: (gt[GROUND_TRUTH_KEY][0]["kind"] if gt.get(GROUND_TRUTH_KEY) else None) for eid, gt in truth.items()
@@ -91,12 +140,18 @@ def score(root: Path, manifest: DatasetManifest) -> bool:
     print(f"\n{'corruption kind':<18} {'finding':<22} {'injected':>8} {'TP':>4} {'FP':>4} {'FN':>4} "
           f"{'precision':>9} {'recall':>7}")  # fmt: skip
     for kind, reason in KIND_TO_REASON.items():
-        tp = sum(1 for eid in injected if injected[eid] == kind and reason in found[eid])
-        fn = sum(1 for eid in injected if injected[eid] == kind and reason not in found[eid])
-        fp = sum(1 for eid in injected if injected[eid] != kind and reason in found[eid])
+        ids = set(injected) - (invisible if kind == "frozen_frames" else set())
+        tp, fp, fn = _counts(injected, found, kind, ids)
         precision, recall = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
         ok &= precision >= 0.95 and recall >= 0.95
         print(f"{kind:<18} {reason:<22} {tp + fn:>8} {tp:>4} {fp:>4} {fn:>4} {precision:>9.3f} {recall:>7.3f}")
+    if invisible:
+        tp, fp, fn = _counts(injected, found, "frozen_frames", set(injected))
+        print(
+            f"  frozen_frames counting the {len(invisible)} freezes that hid < {VISIBLE_CHANGE} intensity levels "
+            f"of change too: TP {tp} FP {fp} FN {fn}, precision {tp / max(tp + fp, 1):.3f}, "
+            f"recall {tp / max(tp + fn, 1):.3f}"
+        )
     clean = [eid for eid, k in injected.items() if k is None]
     flagged = Counter(r for eid in clean for r in found[eid])
     print(f"clean episodes with any finding: {sum(1 for eid in clean if found[eid])}/{len(clean)} {dict(flagged)}")
@@ -143,13 +198,14 @@ def main() -> None:
         t1 = time.perf_counter()
         result = curate(root)
         t2 = time.perf_counter()
+        invisible = invisible_freezes(root, a.episodes, a.rate, a.seed)
         if a.keep:
             result.manifest.save(root / "manifest.json")
         n = len(result.manifest.episodes)
         print(
             f"\ncorpus: {n} episodes in {len(GROUPS)} groups, generated in {t1 - t0:.0f} s; curated in {t2 - t1:.0f} s"
         )
-        ok = score(root, result.manifest)
+        ok = score(root, result.manifest, invisible)
     print(f"\ntargets met: {ok}")
 
 

@@ -49,10 +49,10 @@ class ScreenConfig:
     frozen_steps: int = 3
     """A view that repeats its previous frame this many steps in a row ..."""
     frozen_depth_share: float = 0.002
-    frozen_camera_motion: float = 0.3
+    frozen_camera_motion: float = 0.6
     """... while the view's depth moves (this share of pixels per step moving >= 5 mm) or its camera
     moves this far (units of 1 cm / 0.02 rad) make a frozen view. Generated data: natural repeats
-    reach 0.0003 and 0.16, frozen ones start at 0.007 and 1.2."""
+    reach 0.0003 and 0.33, frozen ones start at 0.007 and 1.2."""
     static_steps: int = 8
     """State and every view repeat the previous step this many steps in a row: a stall."""
     inactivity_s: float = 4.0
