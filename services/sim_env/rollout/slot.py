@@ -86,6 +86,7 @@ class EnvSlot:
         self.policy: PolicyLink | None = None
         self.operator: SimOperator | None = None
         self.error: BaseException | None = None
+        self._answer: tuple[tuple[str, int], ActResponse] | None = None
         self.versions: tuple[int, int | None] | None = None
         """(model, residual) versions of the last answer from the inference service."""
         self._lock = threading.Lock()
@@ -174,25 +175,37 @@ class EnvSlot:
         end = "cut"
         try:
             while True:
-                mode = self._ready()
+                mode = self._ready(run)
                 if mode is None:
                     break
-                assert self.policy is not None
-                response = self.policy.act(
-                    embodiment=cfg.embodiment, instruction=str(env.last_obs["instruction"]),
-                    state=env.last_obs["state"], views={v: env.last_obs[v] for v in env.embodiment.views},
-                    episode_id=episode_id, step=run.decisions,
-                )  # fmt: skip
+                response = self._act(run)
                 if response is None:
                     break
-                decision = self._decide(run, mode, response)
+                decision = self._decide(run, mode, response, self._start(run, response))
                 if decision is not None and decision.end:
                     end = decision.end
                     break
         finally:
             self._finish(run, end)
 
-    def _decide(self, run: EpisodeRun, mode: Mode, response: ActResponse) -> Decision | None:
+    def _act(self, run: EpisodeRun) -> ActResponse | None:
+        """The policy's answer for the current observation (asked once while the env does not move)."""
+        env = self.env
+        at = (run.episode_id, env.steps)
+        if self._answer is not None and self._answer[0] == at:
+            return self._answer[1]
+        assert self.policy is not None
+        response = self.policy.act(
+            embodiment=self.cfg.embodiment, instruction=str(env.last_obs["instruction"]),
+            state=env.last_obs["state"], views={v: env.last_obs[v] for v in env.embodiment.views},
+            episode_id=run.episode_id, step=run.decisions,
+        )  # fmt: skip
+        if response is not None:
+            self._answer = (at, response)
+        return response
+
+    def _start(self, run: EpisodeRun, response: ActResponse) -> DecisionStart:
+        """The decision's start; it completes the previous decision's transition, which goes out now."""
         env = self.env
         start = DecisionStart(
             state=np.asarray(env.last_obs["state"], dtype=np.float32),
@@ -203,6 +216,14 @@ class EnvSlot:
         previous = run.queue.complete(start)
         if previous is not None:
             self._send(previous)
+        return start
+
+    def _send_pending(self, run: EpisodeRun) -> None:
+        """Before holding the robot: the last transition need not wait for the hold to end."""
+        if run.queue.pending is not None and (response := self._act(run)) is not None:
+            self._start(run, response)
+
+    def _decide(self, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart) -> Decision | None:
         decision = execute(self, run, mode, response, start)
         if decision is None:  # stopped before a single step: nothing happened, ask again
             return None
@@ -236,7 +257,7 @@ class EnvSlot:
             run.queue.drop()
         summary = self._summary(
             run.episode_id, run.seed, run.recorder.path.name, run.started_at, steps=run.recorder.num_steps,
-            complete=complete, success=success, task_score=float(info["task_score"]) if complete else None,
+            complete=complete, success=success, task_score=float(info["task_score"]),
             interventions=run.interventions, intervention_steps=run.intervention_steps,
             model_version=run.model_version, residual_version=run.residual_version,
         )  # fmt: skip
@@ -256,20 +277,20 @@ class EnvSlot:
 
     def _summary(
         self, episode_id: str, seed: int, recording: str, started: datetime, *, steps: int, complete: bool,
-        success: bool = False, task_score: float | None = None, interventions: int = 0, intervention_steps: int = 0,
+        success: bool = False, task_score: float = 0.0, interventions: int = 0, intervention_steps: int = 0,
         model_version: int = 0, residual_version: int | None = None,
     ) -> EpisodeSummary:  # fmt: skip
         return EpisodeSummary(
             edge_id=self.cfg.edge_id, env_id=self.env_id, episode_id=episode_id, task=self.task,
             embodiment=self.cfg.embodiment, split=self.cfg.split, seed=seed, steps=steps,
-            task_score=task_score or 0.0, success=success, complete=complete, interventions=interventions,
+            task_score=task_score, success=success, complete=complete, interventions=interventions,
             intervention_steps=intervention_steps, recording=recording, model_version=model_version,
             residual_version=residual_version, started_at=started, ended_at=datetime.now(UTC),
         )  # fmt: skip
 
     # ---- who may move the robot --------------------------------------------------------------------
 
-    def _ready(self) -> Mode | None:
+    def _ready(self, run: EpisodeRun) -> Mode | None:
         """Block until the env may take a decision; returns how, or None once the worker stops."""
         assert self.control is not None
         op = self.operator
@@ -280,6 +301,7 @@ class EnvSlot:
                 continue
             view = self.control.view()
             if view.halted:
+                self._send_pending(run)
                 self.control.wait_for(lambda v: not v.halted, 0.5)
                 continue
             if view.takeover is None:
@@ -290,6 +312,7 @@ class EnvSlot:
                 if op.driving:
                     return "expert"
                 # Our takeover, and its goal is met (or it outlived its episode): hand back through the edge.
+                self._send_pending(run)
                 if time.monotonic() - last_release > _RELEASE_RETRY_S:
                     last_release = time.monotonic()
                     op.request_release()
@@ -300,6 +323,7 @@ class EnvSlot:
             if view.queued:
                 return "correction"
             # Under a takeover with nothing to execute, the robot holds its pose.
+            self._send_pending(run)
             self.control.wait_for(lambda v, seen=view: _changed(v, seen), 0.5)
         return None
 

@@ -74,6 +74,8 @@ class RolloutWorker:
                 slot.thread.join(timeout=30)
             heartbeat.join(timeout=5)
             link.flush()
+            if link.up():  # the final figures
+                publish(session, keys.heartbeat(ROLE, self.cfg.node_id), self.heartbeat())
             control.close()
             presence.close()
             session.close()
