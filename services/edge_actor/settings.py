@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
+from services.edge_actor.td3 import TD3Config
+from shared.residual import ResidualConfig
 from shared.settings import RedisSettings, SecretSettings, ZenohSettings, load_secrets
 
 
@@ -18,9 +21,51 @@ class EdgeSettings(BaseSettings):
     node_id: str = Field("edge-0", description="this edge's id (also the residual adapter's name)")
     host: str = Field("127.0.0.1", description="operator API bind address")
     port: int = Field(8100, ge=1, le=65535, description="operator API port")
-    data_dir: Path = Field(Path("var/edge"), description="replay buffer checkpoints and recordings")
+    data_dir: Path = Field(Path("var/edge"), description="checkpoints, the forwarding outbox, adapter blobs")
     log_level: str = Field("INFO", description="logging level")
+    public_url: str | None = Field(None, description="URL announced in heartbeats (default http://host:port)")
+    inference_url: str = Field("http://127.0.0.1:8000", description="inference service (labels demos, relabels)")
+    recordings_dir: Path | None = Field(
+        None,
+        description="where the rollout workers' MCAP recordings appear (a shared volume): relabelling after a "
+        "VLWA sync and forwarding need it",
+    )
+    demos_dir: Path | None = Field(None, description="post-training demonstrations (MCAP) loaded into the prior buffer")
+    demo_stride: int = Field(8, ge=1, le=256, description="demonstration steps per transition (the executed prefix)")
+    max_demo_episodes: int | None = Field(None, ge=1, description="load at most this many demonstrations")
+    gate_phases: list[str] = Field(
+        default_factory=lambda: ["*"],
+        description="task phases in which the residual acts and its actor learns (JSON list; '*' = every phase)",
+    )
+    refresh_mode: Literal["relabel", "drop"] = Field(
+        "relabel", description="after a VLWA sync: relabel stored rows through the inference service, or drop them"
+    )
+    residual: ResidualConfig = Field(
+        default_factory=ResidualConfig, description="the residual actor (JSON: knots, bound, hidden, explore_std, ...)"
+    )
+    td3: TD3Config = Field(default_factory=TD3Config)
+    online_capacity: int = Field(100_000, ge=1, description="rows of the rollout replay buffer")
+    prior_capacity: int = Field(100_000, ge=1, description="rows of the demonstration + intervention buffer")
+    publish_every: int = Field(100, ge=1, description="actor updates between adapter publications")
+    checkpoint_interval_s: float = Field(30.0, gt=0, description="seconds between checkpoints (and one at shutdown)")
+    forward_mode: Literal["bytes", "path"] = Field(
+        "bytes", description="forward MCAP files as bytes, or as paths on a volume shared with the central learner"
+    )
+    forward_recording_wait_s: float = Field(
+        120.0, gt=0, description="how long a forwarded episode waits for its recording before it is set aside"
+    )
+    heartbeat_interval_s: float = Field(2.0, gt=0, description="seconds between heartbeats")
+    stats_window: int = Field(20, ge=1, description="episodes over which success and intervention rates are taken")
+    env_stale_s: float = Field(30.0, gt=0, description="an environment without transitions this long is not live")
+    weights_resync_s: float | None = Field(
+        30.0, gt=0, description="re-ask for the current VLWA announcement this often (catch-up after a miss)"
+    )
+    seed: int = Field(0, ge=0, description="seed of the networks and the replay sampling")
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
     redis: RedisSettings = Field(default_factory=RedisSettings)
     # Never on the command line (it would show in `ps`): environment or TANDEM_SECRETS_FILE only.
     secrets: CliSuppress[SecretSettings] = Field(default_factory=load_secrets)
+
+    @property
+    def url(self) -> str:
+        return self.public_url or f"http://{self.host}:{self.port}"

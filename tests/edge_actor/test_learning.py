@@ -1,0 +1,156 @@
+"""Replay buffers, TD3 on a problem with a known answer, gating, and checkpoints that resume exactly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from services.edge_actor.checkpoint import (
+    CheckpointError,
+    Snapshot,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from services.edge_actor.replay import ReplayBuffer, Row
+from services.edge_actor.td3 import TD3, TD3Config, to_batch
+from shared.residual import ResidualConfig, interpolation_matrix
+
+CFG = ResidualConfig(embedding_dim=8, horizon=4, dims=(0, 1), knots=2, hidden=(64, 64), bound=0.05)
+TARGET = np.array([[0.6, -0.4], [0.6, -0.4]]) * CFG.bound  # the best residual (both knots)
+
+
+def bandit_row(rng: np.random.Generator, *, gated: bool = True, source: str = "online", i: int = 0) -> Row:
+    """A one-decision episode whose reward peaks when the executed residual is TARGET."""
+    H, D = CFG.horizon, len(CFG.dims)
+    reference = rng.normal(scale=0.001, size=(H, D)).astype(np.float32)
+    residual = rng.uniform(-CFG.bound, CFG.bound, size=(CFG.knots, D))
+    executed = reference + interpolation_matrix(H, CFG.knots).numpy() @ residual
+    reward = 1.0 - float(((residual - TARGET) ** 2).sum()) / CFG.bound**2
+    # The observation barely varies: the reward depends on the action only.
+    state = rng.normal(scale=0.01, size=130).astype(np.float32)
+    embedding = rng.normal(scale=0.01, size=CFG.embedding_dim).astype(np.float32)
+    return Row(
+        state=state, embedding=embedding, reference=reference, executed=executed.astype(np.float32), reward=reward,
+        done=True, next_state=state, next_embedding=embedding, next_reference=reference, gated=gated,
+        next_gated=False, source=source, model_version=3, episode_id=f"ep-{i}", recording=f"rec-{i}.mcap",
+        obs_step=0, next_obs_step=H,
+    )  # fmt: skip
+
+
+def filled(n: int, seed: int = 0, **kw: object) -> ReplayBuffer:
+    rng = np.random.default_rng(seed)
+    buf = ReplayBuffer(CFG, n, "online")
+    for i in range(n):
+        buf.add(bandit_row(rng, i=i, **kw))  # type: ignore[arg-type]
+    return buf
+
+
+def train(td3: TD3, buf: ReplayBuffer, updates: int, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(updates):
+        td3.update(to_batch(buf.sample(rng, td3.config.batch_size)), update_actor=True)
+
+
+def actor_output(td3: TD3, buf: ReplayBuffer) -> np.ndarray:
+    b = to_batch(buf.sample(np.random.default_rng(9), 64))
+    with torch.no_grad():
+        return td3.actor.act_low(b["reference"], b["embedding"], b["state"]).numpy()
+
+
+def test_the_buffer_fits_executed_chunks_back_to_the_residual_that_made_them() -> None:
+    rng = np.random.default_rng(0)
+    row = bandit_row(rng)
+    buf = ReplayBuffer(CFG, 4)
+    buf.add(row)
+    residual = np.linalg.lstsq(interpolation_matrix(4, 2).numpy(), row.executed - row.reference, rcond=None)[0]
+    np.testing.assert_allclose(buf.column("action")[0], np.clip(residual, -CFG.bound, CFG.bound), atol=1e-6)
+
+
+def test_ring_buffer_keeps_the_newest_rows_oldest_first() -> None:
+    buf = filled(3)
+    rng = np.random.default_rng(5)
+    for i in range(3, 5):
+        buf.add(bandit_row(rng, i=i))
+    assert len(buf) == 3 and buf.added == 5
+    assert buf.text("episode_id") == ["ep-2", "ep-3", "ep-4"]
+    arrays, text = buf.arrays()
+    back = ReplayBuffer.from_arrays(CFG, 10, arrays, text)
+    assert back.text("episode_id") == ["ep-2", "ep-3", "ep-4"]
+    np.testing.assert_array_equal(back.column("action"), buf.column("action"))
+    assert back.keep(np.array([True, False, True])) == 1
+    assert back.text("episode_id") == ["ep-2", "ep-4"]
+
+
+def test_relabelling_recomputes_the_action_from_the_executed_chunk() -> None:
+    buf = filled(2)
+    executed = buf.column("executed")[0]
+    new_ref = np.zeros((2, CFG.horizon, 2), np.float32)
+    buf.relabel(
+        np.array([0, 1]), reference=new_ref, embedding=np.zeros((2, 8), np.float32), next_reference=new_ref,
+        next_embedding=np.zeros((2, 8), np.float32), model_version=4,
+    )  # fmt: skip
+    fit = np.linalg.lstsq(interpolation_matrix(4, 2).numpy(), executed, rcond=None)[0]
+    np.testing.assert_allclose(buf.column("action")[0], np.clip(fit, -CFG.bound, CFG.bound), atol=1e-6)
+    assert (buf.column("model_version") == 4).all()
+
+
+def test_td3_starts_at_zero_and_learns_the_best_residual() -> None:
+    buf = filled(2000)
+    td3 = TD3(CFG, TD3Config(batch_size=128, actor_l2=0.0, policy_delay=1, actor_lr=1e-3, critic_lr=1e-3))
+    assert (actor_output(td3, buf) == 0).all()
+    train(td3, buf, 600)
+    out = actor_output(td3, buf)
+    np.testing.assert_allclose(out.mean(0), TARGET, atol=0.2 * CFG.bound)
+
+
+def test_the_actor_does_not_learn_outside_gated_phases() -> None:
+    buf = filled(500, gated=False)
+    td3 = TD3(CFG, TD3Config(batch_size=64, policy_delay=1))
+    train(td3, buf, 50)
+    assert td3.updates == 50 and td3.actor_updates == 0
+    assert (actor_output(td3, buf) == 0).all()
+
+
+def test_a_checkpoint_resumes_networks_optimisers_and_buffers_exactly(tmp_path: Path) -> None:
+    buf = filled(300)
+    td3 = TD3(CFG, TD3Config(batch_size=64))
+    train(td3, buf, 20)
+    tensors, meta = td3.state_tensors()
+    path = save_checkpoint(tmp_path, Snapshot(tensors, {"online": buf.arrays()}, {"td3": meta}))
+    assert latest_checkpoint(tmp_path) == path
+    snap = load_checkpoint(path, ("online",))
+    td3b = TD3(CFG, TD3Config(batch_size=64), seed=123)
+    td3b.load_state_tensors(snap.tensors, snap.state["td3"])
+    bufb = ReplayBuffer.from_arrays(CFG, 300, *snap.buffers["online"])
+    assert td3b.updates == 20
+    np.testing.assert_array_equal(actor_output(td3, buf), actor_output(td3b, bufb))
+    moments, moments_b = td3.critic_opt.state_dict()["state"], td3b.critic_opt.state_dict()["state"]
+    assert moments.keys() == moments_b.keys()
+    for k in moments:
+        torch.testing.assert_close(moments[k]["exp_avg_sq"], moments_b[k]["exp_avg_sq"])
+    # The same batch and noise give the same update: training continues where it stopped.
+    batch = to_batch(buf.sample(np.random.default_rng(1), 64))
+    for t in (td3, td3b):
+        t._generator.manual_seed(7)
+    assert td3.update(batch, update_actor=True) == td3b.update(batch, update_actor=True)
+
+
+def test_checkpoint_falls_back_when_latest_is_gone_and_names_a_damaged_file(tmp_path: Path) -> None:
+    td3 = TD3(CFG, TD3Config())
+    tensors, meta = td3.state_tensors()
+    snap = Snapshot(tensors, {"online": filled(4).arrays()}, {"td3": meta})
+    first = save_checkpoint(tmp_path, snap)
+    second = save_checkpoint(tmp_path, snap)
+    (tmp_path / ".tmp-ckpt-9").mkdir()  # what a kill mid-write leaves
+    (tmp_path / "LATEST").write_text("ckpt-77")
+    assert latest_checkpoint(tmp_path) == second
+    assert first.exists()  # two are kept
+    (second / "td3.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_checkpoint(second, ("online",))
+    save_checkpoint(tmp_path, snap)
+    assert not (tmp_path / ".tmp-ckpt-9").exists() and not first.exists()
