@@ -118,6 +118,7 @@ ACT_OPENAPI: dict[str, Any] = {
                 (400, "malformed body (not JSON / msgpack)"),
                 (413, "body too large"),
                 (415, "unsupported content type"),
+                (409, "the named residual adapter does not fit the served VLWA"),
                 (422, "a field is invalid (the message names it)"),
                 (503, "no model loaded yet; retry"),
             )

@@ -128,6 +128,7 @@ absurd = st.fixed_dictionaries(
 )
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy overflows on absurd states are the point here
 @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
 @given(absurd)
 def test_valid_requests_with_absurd_values_get_a_chunk_or_a_4xx(server: LiveServer, case: dict[str, Any]) -> None:
