@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 import uvicorn
 import zenoh
@@ -23,12 +22,12 @@ from shared.schemas.heartbeat import Heartbeat
 from shared.schemas.operator import Release, Takeover
 from shared.schemas.transition import EpisodeSummary, Transition
 from shared.settings import ZenohSettings
-from shared.testing.ports import free_port, wait_for_port
+from shared.testing.ports import free_port
 from shared.testing.processes import ServiceProcess
+from shared.testing.stack import start_inference, start_router
 from shared.transport import Subscription, open_session, publish
 
 ROOT = Path(__file__).parents[2]
-MANIFEST_KEY = "rollout-test-key"
 OPERATOR_TOKEN = "rollout-test-operator"
 
 
@@ -42,36 +41,6 @@ def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, *procs: Se
             tails = "\n".join(f"--- {p.module}:\n{p.log_tail(25)}" for p in procs)
             raise AssertionError(f"{what} not met after {timeout_s}s\n{tails}")
         time.sleep(0.02)
-
-
-def start_router(endpoint: str, log_dir: Path) -> ServiceProcess:
-    proc = ServiceProcess("deploy.zenoh_router", ["--listen", endpoint], log_path=log_dir / "router.log", cwd=ROOT)
-    proc.start()
-    wait_for_port(int(endpoint.rsplit(":", 1)[1]), timeout_s=30)
-    return proc
-
-
-def start_inference(endpoint: str, port: int, log_dir: Path) -> ServiceProcess:
-    proc = ServiceProcess(
-        "services.inference",
-        ["--port", str(port), "--startup-wait-s", "0", "--heartbeat-interval-s", "1", "--weights-resync-s", "null"],
-        env={"TANDEM_MANIFEST_KEY": MANIFEST_KEY, "TANDEM_ZENOH_CONNECT": json.dumps([endpoint])},
-        log_path=log_dir / f"inference-{port}.log",
-        cwd=ROOT,
-    ).start()
-    http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=2.0)
-
-    def ready() -> bool:
-        try:
-            return http.get("/readyz").status_code == 200
-        except httpx.HTTPError:
-            return False
-
-    try:
-        wait_until(ready, 90, "inference ready", proc)
-    finally:
-        http.close()
-    return proc
 
 
 @dataclass
@@ -120,9 +89,9 @@ class Stack:
 
 def make_stack(log_dir: Path) -> Stack:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = start_router(endpoint, log_dir)
+    router = start_router(endpoint, log_dir, ROOT)
     port = free_port()
-    return Stack(endpoint, port, log_dir, router, start_inference(endpoint, port, log_dir))
+    return Stack(endpoint, port, log_dir, router, start_inference(endpoint, port, log_dir, ROOT))
 
 
 @pytest.fixture(scope="module")

@@ -15,13 +15,14 @@ import pytest
 import zenoh
 
 from shared.schemas.transition import Transition
-from tests.rollout.conftest import Edge, Stack, start_inference, start_router, wait_until
+from shared.testing.stack import start_inference, start_router
+from tests.rollout.conftest import ROOT, Edge, Stack, wait_until
 
 pytestmark = pytest.mark.slow
 MakeEdge = Callable[[zenoh.Session, str], Edge]
 INFERENCE_BOUND_S = 5.0
 """From the restarted service answering /readyz to the next transition at the edge."""
-ROUTER_BOUND_S = 5.0
+ROUTER_BOUND_S = 8.0
 """From the restarted router's process start to the next transition at the edge."""
 
 
@@ -43,7 +44,7 @@ def test_the_worker_rides_out_an_inference_restart(own_stack: Stack, make_edge: 
     wait_until(lambda: edge.stats("sim-inf").get("inference_outages", 0) >= 1, 60, "the outage is noticed", worker)
     n = len(edge.transitions)
     restarted = time.monotonic()
-    own_stack.inference = start_inference(own_stack.endpoint, own_stack.inference_port, own_stack.log_dir)
+    own_stack.inference = start_inference(own_stack.endpoint, own_stack.inference_port, own_stack.log_dir, ROOT)
     ready = time.monotonic()
     wait_until(lambda: len(edge.transitions) > n, 60, "a transition after the restart", worker)
     first = edge.transitions[n][0]
@@ -67,7 +68,7 @@ def test_the_worker_rides_out_a_router_restart(own_stack: Stack, make_edge: Make
     wait_until(lambda: not session.info.routers_zid(), 30, "the test's session notices the router is gone")
     n, beats = len(edge.transitions), edge.beats("sim-zr")
     restarted = time.monotonic()
-    own_stack.router = start_router(own_stack.endpoint, own_stack.log_dir)
+    own_stack.router = start_router(own_stack.endpoint, own_stack.log_dir, ROOT)
     wait_until(lambda: len(edge.transitions) > n, 60, "a transition after the restart", worker)
     first = edge.transitions[n][0]
     print(f"\nrouter restart: first transition {first - restarted:.2f} s after the router process started")

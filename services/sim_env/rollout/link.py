@@ -29,6 +29,7 @@ class Link:
         self.session = session
         self._needs_router = mode == "client"
         self._lock = threading.Lock()
+        self._state_lock = threading.Lock()
         self._backlog: deque[tuple[str, BaseModel]] = deque(maxlen=max_backlog)
         self._was_up = True
         self.down_since: float | None = None
@@ -38,7 +39,9 @@ class Link:
     def up(self) -> bool:
         """Whether messages can leave now (a client needs a router; peers and routers always try)."""
         ok = not self._needs_router or bool(self.session.info.routers_zid())
-        if ok != self._was_up:
+        with self._state_lock:
+            if ok == self._was_up:
+                return ok
             self._was_up = ok
             if ok:
                 self.last_outage_s = time.monotonic() - (self.down_since or time.monotonic())
