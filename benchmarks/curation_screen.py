@@ -188,7 +188,7 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=60, help="episodes per (source, task) group")
     p.add_argument("--rate", type=float, default=0.07, help="per-episode rate of every corruption kind")
     p.add_argument("--dup-share", type=float, default=0.25, help="share of clean episodes given a near-duplicate")
-    p.add_argument("--seed", type=int, default=101, help="base seed (the screen was tuned on seeds 1 and 7)")
+    p.add_argument("--seed", type=int, default=202, help="base seed (thresholds were tuned on seeds 1, 7 and 101)")
     p.add_argument("--keep", type=Path, default=None, help="write the corpus and manifest here and keep them")
     a = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="curation-bench-") as tmp:

@@ -98,3 +98,27 @@ def test_unknown_language_is_rejected(tmp_path: Path, synth: Callable[..., Synth
     assert reasons["ep0"] == {"language", "instruction_mismatch"}
     assert reasons["ep1"] == {"language", "instruction_mismatch"}
     assert all(not r for k, r in reasons.items() if k not in ("ep0", "ep1"))
+
+
+def test_blur_and_inactivity_on_synthetic_episodes(tmp_path: Path, synth: Callable[..., Synth]) -> None:
+    for seed in range(6):
+        s = synth(seed, T=120)
+        if seed == 0:
+            head = s.images["head"].astype(np.float64)
+            for t in (40, 41):  # a 5x5 box blur: the camera lost focus for two frames
+                pad = np.pad(head[t], ((2, 2), (2, 2), (0, 0)), mode="edge")
+                head[t] = sum(pad[i : i + 32, j : j + 32] for i in range(5) for j in range(5)) / 25
+            s.images["head"] = head.astype(np.uint8)
+        if seed == 1:
+            s.state[20:110] = s.state[20]  # the arm idles for 4.5 s (the frames keep their sensor noise)
+            s.action[19:110] = s.state[20]
+        s.write(tmp_path / f"ep{seed}.mcap")
+    digests, _ = read_digests(tmp_path, clip_frames=4, progress=False)
+    cfg = ScreenConfig()
+    ref = build_reference(digests, cfg.black_level, cfg.max_lag)
+    results = {d.episode_id: screen_episode(d, ref, cfg) for d in digests}
+    blurred = results["ep0"].findings
+    assert [(f.reason, f.spans) for f in blurred] == [("blurred_frames", ((40, 42),))]
+    idle = [f for f in results["ep1"].findings if f.reason == "inactivity"]
+    assert len(idle) == 1 and idle[0].spans[0][0] <= 21 and idle[0].spans[0][1] >= 109
+    assert all(not r.findings for k, r in results.items() if k not in ("ep0", "ep1"))

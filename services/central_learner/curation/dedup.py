@@ -132,10 +132,10 @@ def semdedup(x: ArrayLike, labels: ArrayLike, epsilon: float, priority: ArrayLik
 class SelectionConfig:
     """Knobs of group-relative curation; every threshold is relative to the group or cluster."""
 
-    epsilon: float = 0.008
+    epsilon: float = 0.003
     """SemDeDup: items with cosine similarity above 1 - epsilon to a kept item are duplicates. On the
-    generated corpora the same scene re-demonstrated sits above 0.997 and distinct scenes of one
-    task below 0.985 with the default video encoder."""
+    generated corpora (default video encoder) the same scene re-demonstrated scores >= 0.9976 and
+    distinct scenes of one task <= 0.9945 (peg-in-hole scenes are the most alike)."""
     episodes_per_cluster: int = 8
     """k-means uses k = ceil(group size / this)."""
     quality_margin: float = 3.0

@@ -40,9 +40,9 @@ class ScreenConfig:
     black_level: float = 12.0
     """A frame whose 99th-percentile luminance is below this (0..255) is black."""
     blur_ratio: float = 0.15
-    """Sharper than this fraction of the view's corpus median, or the frame is blurred."""
+    """A frame less sharp than this fraction of the view's corpus median is blurred."""
     noise_ratio: float = 20.0
-    """Rougher than this multiple of the view's corpus median (floored at 1 level), or the frame is
+    """A frame rougher than this multiple of the view's corpus median (floored at 1 level) is
     corrupted (noise); rendered and camera frames are smooth almost everywhere."""
     novelty_level: float = 40.0
     """Mean absolute intensity by which a frame departs from both neighbours beyond their own difference."""
@@ -223,8 +223,11 @@ def _dilate(mask: B) -> B:
 def stalled_steps(d: EpisodeDigest, cfg: ScreenConfig) -> B:
     """Steps that repeat the previous one in state and every view, in runs of at least
     ``static_steps``: the recording stalled (or the world froze) there."""
+    if not d.frames:
+        return np.zeros(d.num_steps, dtype=bool)  # without video a still state is inactivity's business
     # Not the action: a stalled robot holds a new target (its current pose) from the first copy on.
-    identical = kin.identical_steps(d.state)
+    # An unmeasured state (a pose never found) repeats NaN, which is not a stall.
+    identical = kin.identical_steps(d.state) & np.isfinite(d.state).any(axis=1)
     for st in d.frames.values():
         if len(st.change) == d.num_steps:
             identical &= vis.frozen_frames(st, level=0.01)
