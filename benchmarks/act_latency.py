@@ -25,6 +25,7 @@ import asyncio
 import time
 
 import numpy as np
+import torch
 from act_common import ActWorld, Load, act_request, closed_loop, load_average, policy_blob
 
 from shared.vlwa import ActRequest as PolicyRequest
@@ -34,8 +35,9 @@ CONCURRENCY = (1, 4, 16, 64)
 SWAP_CLIENTS = 16
 
 
-def floor_ms(repeats: int = 60) -> float:
-    """Median in-process `act_batch` of one request (decoded views, no HTTP)."""
+def floor_ms(threads: int, repeats: int = 60) -> float:
+    """Median in-process `act_batch` of one request (decoded views, no HTTP), with the service's torch threads."""
+    torch.set_num_threads(threads)
     policy = VLWAPolicy.random_init(seed=0)
     req = act_request()
     views = {name: np.frombuffer(img.data, np.uint8).reshape(img.shape) for name, img in req.images.items()}
@@ -83,11 +85,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=8.0, help="measured seconds per concurrency level")
     parser.add_argument("--swaps", type=int, default=3, help="weight swaps under load")
+    parser.add_argument("--torch-threads", type=int, default=1, help="the service's (and the floor's) torch threads")
     args = parser.parse_args()
-    print(f"start: {load_average()}")
-    floor = floor_ms()
+    print(f"start: {load_average()}; torch threads {args.torch_threads}")
+    floor = floor_ms(args.torch_threads)
     results: dict[int, Load] = {}
-    with ActWorld() as world:
+    with ActWorld(env={"TANDEM_INFERENCE_TORCH_THREADS": str(args.torch_threads)}) as world:
         for c in CONCURRENCY:
             before = world.metrics()
             results[c] = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds))

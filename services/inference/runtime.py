@@ -14,6 +14,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import torch
 import zenoh
 
 from services.inference.batcher import Batcher
@@ -61,6 +62,8 @@ class Runtime:
 
     async def start(self) -> None:
         s = self.settings
+        if s.torch_threads is not None:
+            torch.set_num_threads(s.torch_threads)
         self.session = await asyncio.to_thread(open_session, s.zenoh)
         self.batcher.start()
         if s.checkpoint is not None:

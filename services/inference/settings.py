@@ -31,6 +31,13 @@ class InferenceSettings(BaseSettings):
         DEFAULT_MAX_PIXELS, ge=1, description="images claiming more pixels are refused before decoding"
     )
     decode_threads: int = Field(2, ge=1, le=64, description="threads that decode PNG/JPEG images")
+    torch_threads: int | None = Field(
+        1,
+        ge=1,
+        le=256,
+        description="intra-op threads of the policy (null: one per core); 1 keeps latency steady when the cores "
+        "are shared with the HTTP loop or other work, where more threads can be many times slower",
+    )
     random_seed: int = Field(0, ge=0, description="seed of the random-init policy served as version 0")
     startup_wait_s: float = Field(
         60.0,
