@@ -7,6 +7,7 @@ import threading
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -142,14 +143,21 @@ def test_failed_and_corrupt_announcements_keep_the_current_version(
     # Signed manifest and announcement, but the bytes that arrive are not the ones it names.
     bad_bytes = a1.model_copy(update={"manifest": m2, "sequence": 50, "inline": bytes(tampered)})
     publish(rogue, keys.WEIGHTS_ANNOUNCE, sign_announcement(bad_bytes, KEY))
-    # Signed with a key the node does not hold.
-    forged = a1.model_copy(update={"manifest": sign(m2, b"evil"), "sequence": 51, "inline": good})
-    publish(rogue, keys.WEIGHTS_ANNOUNCE, sign_announcement(forged, b"evil"))
+    # (one at a time: a newer announcement of the same lineage replaces one still waiting to be fetched)
     wait_until(
         lambda: server.metric("tandem_inference_weight_failures_total", 'kind="vlwa",outcome="refused_checksum"') == 1
     )
+    # Signed with a key the node does not hold.
+    forged = a1.model_copy(update={"manifest": sign(m2, b"evil"), "sequence": 51, "inline": good})
+    publish(rogue, keys.WEIGHTS_ANNOUNCE, sign_announcement(forged, b"evil"))
+    # Genuinely signed, but nobody serves the blob: the download fails.
+    nowhere = a1.model_copy(update={"manifest": m2, "sequence": 52, "chunks": 1, "chunk_size": len(good)})
+    publish(rogue, keys.WEIGHTS_ANNOUNCE, sign_announcement(nowhere, KEY))
     wait_until(
         lambda: server.metric("tandem_inference_weight_failures_total", 'kind="vlwa",outcome="refused_signature"') == 1
+    )
+    wait_until(
+        lambda: server.metric("tandem_inference_weight_failures_total", 'kind="vlwa",outcome="fetch_failed"') == 1
     )
     # A genuine publish of bytes that verify but are not a policy checkpoint: the load fails.
     publisher.publish_blob(fake_checkpoint(10_000))
@@ -160,6 +168,7 @@ def test_failed_and_corrupt_announcements_keep_the_current_version(
     assert info["model_version"] == 1
     assert any("refused_checksum" in f for f in info["weight_failures"])
     assert any("load_failed" in f for f in info["weight_failures"])
+    assert any("fetch_failed" in f for f in info["weight_failures"])
     publisher.publish_blob(policy_blob(3))  # and the next good version still gets through
     wait_until(lambda: served_version(server) == 3)
 
@@ -197,3 +206,25 @@ def test_a_residual_adapter_is_applied_on_top_of_the_base_chunk(
         refined.native, reference_policy.action_space.native(emb, refined.canonical, state), atol=1e-5
     )
     assert server.metric("tandem_inference_swaps_total", 'kind="residual"') == 1
+
+
+def test_a_checkpoint_serves_at_start_until_a_version_is_announced(
+    make_server: Callable[..., LiveServer],
+    publisher: WeightPublisher,
+    policy_blob: Callable[[int], bytes],
+    tmp_path: Path,
+) -> None:
+    checkpoint = VLWAPolicy.random_init(seed=9, version="5")
+    checkpoint.save(tmp_path / "ckpt")
+    server = make_server(checkpoint=tmp_path / "ckpt")
+    info = server.version()
+    assert (info["model_version"], info["source"], info["policy_label"]) == (5, "checkpoint", "5")
+    rng = np.random.default_rng(6)
+    state, views = random_state(rng, "human"), random_views(rng, "human")
+    with InferenceClient(server.url) as client:
+        r = client.act(embodiment="human", instruction="wave", state=state, views=views, seed=4)
+    expected = checkpoint.act(views, "wave", state, "human", generator=torch.Generator().manual_seed(4))
+    np.testing.assert_allclose(r.canonical, expected.canonical, atol=1e-5)
+    assert r.model_version == 5
+    publisher.publish_blob(policy_blob(1))
+    wait_until(lambda: server.version()["source"] == "announced", what="the announced version replaced it")
