@@ -65,6 +65,11 @@ class SegmentTracker:
                 segments.append(InterventionSegment(start_step=t.obs_ref.step, end_step=end, decisions=1))
             self._last_step[t.episode_id] = t.step
 
+    def count(self, episode_id: str) -> int:
+        """Intervention segments seen so far in the episode."""
+        with self._lock:
+            return len(self._episodes.get(episode_id, []))
+
     def pop(self, episode_id: str) -> list[InterventionSegment]:
         with self._lock:
             self._last_step.pop(episode_id, None)

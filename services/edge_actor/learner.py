@@ -47,7 +47,7 @@ from services.edge_actor.td3 import TD3, TD3Config, to_batch
 from shared.inference_client import InferenceError
 from shared.residual import ResidualConfig
 from shared.schemas.manifest import DataSummary
-from shared.vlwa.config import to_dict
+from shared.vlwa.config import from_dict, to_dict
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +125,7 @@ class InnerLoop:
         self._last_checkpoint = time.monotonic()
         self._demo_retry_at = 0.0
         self.error: str | None = None
+        self.last_checkpoint: dict[str, Any] | None = None
 
     # ----- other threads -------------------------------------------------------------------------
 
@@ -151,6 +152,7 @@ class InnerLoop:
             "queued": self._rows.qsize(),
             "losses": dict(self.last_losses),
             "error": self.error,
+            "last_checkpoint": self.last_checkpoint,
             **self.state.model_dump(),
         }
 
@@ -161,7 +163,7 @@ class InnerLoop:
         path = latest_checkpoint(self.checkpoint_dir)
         if path is not None:
             snap = load_checkpoint(path, BUFFERS)
-            if snap.state.get("residual") != to_dict(self.config.residual):
+            if from_dict(ResidualConfig, snap.state.get("residual")) != self.config.residual:
                 raise CheckpointError(
                     f"{path} was made with residual config {snap.state.get('residual')}, not "
                     f"{to_dict(self.config.residual)}; move it away to start afresh"
@@ -187,8 +189,9 @@ class InnerLoop:
         self._observe()
 
     def ensure_published(self) -> None:
-        """Publish the current actor if the registry has no version of it (a fresh edge: the zero residual)."""
-        if self.publication.current() is None:
+        """Publish the actor unless the registry's current version is the one restored (a fresh edge: the
+        zero residual; an edge whose artifact store was lost: what it restored, as a new version)."""
+        if self.publication.current() is None or self.state.adapter_version is None:
             self._publish("initial")
 
     def start(self) -> InnerLoop:
@@ -322,16 +325,18 @@ class InnerLoop:
             return 0
         if not st.input_stats_set:
             self._set_input_stats()
-        n = self.config.burst if st.warmup_left > 0 else min(self.config.burst, int(st.budget))
         actor_before = self.td3.actor_updates
-        for _ in range(n):
-            warm = st.warmup_left > 0
-            out = self.td3.update(to_batch(self._batch()), update_actor=not warm)
+        n = 0
+        while n < self.config.burst:
+            warm = st.warmup_left > 0  # warm-up updates are free; the others spend the update-to-data budget
+            if not warm and st.budget < 1.0:
+                break
+            self.last_losses = self.td3.update(to_batch(self._batch()), update_actor=not warm)
             if warm:
                 st.warmup_left -= 1
             else:
                 st.budget -= 1.0
-            self.last_losses = out
+            n += 1
         if n:
             self._dirty = True
             self.metrics.updates.labels("critic").inc(n)
@@ -388,6 +393,10 @@ class InnerLoop:
             state={"residual": to_dict(self.config.residual), "td3": td3_meta, "loop": self.state.model_dump()},
         )
         path = save_checkpoint(self.checkpoint_dir, snap)
+        self.last_checkpoint = {
+            "name": path.name, "online_rows": len(self.online), "prior_rows": len(self.prior),
+            "adapter_version": self.state.adapter_version, "updates": self.td3.updates,
+        }  # fmt: skip
         self._dirty = False
         self._last_checkpoint = time.monotonic()
         self.metrics.checkpoints.inc()

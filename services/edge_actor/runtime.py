@@ -10,6 +10,7 @@ intake subscriptions and the heartbeats start. `close` stops intake first and wr
 from __future__ import annotations
 
 import logging
+import threading
 from datetime import UTC, datetime
 
 import redis
@@ -39,6 +40,9 @@ from shared.transport import open_session
 from shared.weight_sync import FollowerConfig, Loaded, WeightFollower
 
 log = logging.getLogger(__name__)
+
+_SUMMARY_RETRIES = 40
+_SUMMARY_RETRY_S = 0.25
 
 
 class EdgeRuntime:
@@ -140,7 +144,14 @@ class EdgeRuntime:
         assert self.loop is not None
         self.loop.submit(row)
 
-    def _on_summary(self, s: EpisodeSummary) -> None:
+    def _on_summary(self, s: EpisodeSummary, attempt: int = 0) -> None:
+        # Summaries and transitions travel on different keys: the episode's last transitions may still be on
+        # their way. The summary counts the intervention segments, so wait (briefly) until all are in.
+        if s.interventions > self.segments.count(s.episode_id) and attempt < _SUMMARY_RETRIES:
+            timer = threading.Timer(_SUMMARY_RETRY_S, self._on_summary, args=(s, attempt + 1))
+            timer.daemon = True
+            timer.start()
+            return
         segments = self.segments.pop(s.episode_id)
         success = s.success and s.complete  # a cut-short episode never counts as a success
         assert self.forwarder is not None

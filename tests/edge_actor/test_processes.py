@@ -1,0 +1,322 @@
+"""The edge actor as a real process next to a real inference service, Zenoh router and redis-server.
+
+A stand-in rollout worker replays recorded episodes: it asks the inference service for each chunk
+(with this edge's adapter), publishes the transitions and summaries a worker would, and the tests
+watch what the edge does with them.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+import redis
+import zenoh
+
+from deploy.zenoh_router import open_router
+from services.central_learner.publisher import WeightPublisher
+from services.central_learner.registry import WeightRegistry
+from shared import codec, keys
+from shared.artifacts import ArtifactStore, bundle
+from shared.embodiments import get_embodiment
+from shared.inference_client import InferenceClient
+from shared.recording import read_episode
+from shared.residual import ResidualConfig
+from shared.schemas.forwarding import GROUP, STREAM, parse_entry
+from shared.schemas.heartbeat import Heartbeat
+from shared.schemas.transition import EpisodeSummary, ObsRef, Transition
+from shared.settings import ZenohSettings
+from shared.testing.ports import free_port
+from shared.testing.processes import ServiceProcess
+from shared.testing.redis_server import RedisServer
+from shared.transport import open_session, publish
+from shared.vlwa import VLWAPolicy
+
+pytestmark = pytest.mark.slow
+
+EDGE = "edge-0"
+TOKEN = "operator-secret-token-1234"
+KEY = "edge-test-manifest-key"
+STRIDE = 8
+
+
+@dataclass
+class World:
+    root: Path
+    redis: RedisServer
+    endpoint: str
+    session: zenoh.Session
+    inference: ServiceProcess
+    inference_url: str
+    demos: Path
+
+    def env(self) -> dict[str, str]:
+        return {
+            "TANDEM_ZENOH_CONNECT": json.dumps([self.endpoint]),
+            "TANDEM_REDIS_URL": self.redis.url,
+            "TANDEM_MANIFEST_KEY": KEY,
+            "TANDEM_OPERATOR_TOKEN": TOKEN,
+            "OMP_NUM_THREADS": "1",
+        }
+
+    def edge(self, data_dir: Path, log: str, **settings: Any) -> tuple[ServiceProcess, httpx.Client]:
+        port = free_port()
+        env = {
+            **self.env(),
+            "TANDEM_EDGE_NODE_ID": EDGE,
+            "TANDEM_EDGE_PORT": str(port),
+            "TANDEM_EDGE_DATA_DIR": str(data_dir),
+            "TANDEM_EDGE_INFERENCE_URL": self.inference_url,
+            "TANDEM_EDGE_RECORDINGS_DIR": str(self.demos),
+            "TANDEM_EDGE_HEARTBEAT_INTERVAL_S": "0.3",
+            "TANDEM_EDGE_CHECKPOINT_INTERVAL_S": "0.5",
+            "TANDEM_EDGE_WEIGHTS_RESYNC_S": "2",
+            "TANDEM_EDGE_PUBLISH_EVERY": "10",
+            "TANDEM_EDGE_GATE_PHASES": '["grasp"]',
+            "TANDEM_EDGE_RESIDUAL": json.dumps({"hidden": [64, 64]}),
+            "TANDEM_EDGE_TD3": json.dumps({"warmup_updates": 40, "learning_starts": 16, "batch_size": 32}),
+            **{f"TANDEM_EDGE_{k.upper()}": v for k, v in settings.items()},
+        }
+        proc = ServiceProcess("services.edge_actor", env=env, log_path=self.root / f"{log}.log").start()
+        http = httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30.0)
+        proc.wait_until(lambda: _ok(http, "/readyz"), timeout_s=90, what="edge ready")
+        return proc, http
+
+    def inference_version(self) -> dict[str, Any]:
+        return httpx.get(f"{self.inference_url}/version", timeout=10).json()
+
+
+def _ok(http: httpx.Client, path: str) -> bool:
+    try:
+        return http.get(path).status_code == 200
+    except httpx.TransportError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory, demo_dir: Path) -> Iterator[World]:
+    root = tmp_path_factory.mktemp("edge-world")
+    server = RedisServer(root / "redis").start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    port = free_port()
+    env = {
+        "TANDEM_ZENOH_CONNECT": json.dumps([endpoint]),
+        "TANDEM_MANIFEST_KEY": KEY,
+        "TANDEM_INFERENCE_PORT": str(port),
+        "TANDEM_INFERENCE_NODE_ID": "inference-0",
+        "TANDEM_INFERENCE_WEIGHTS_RESYNC_S": "2",
+        "TANDEM_INFERENCE_DECODE_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+    }
+    inference = ServiceProcess("services.inference", env=env, log_path=root / "inference.log").start()
+    url = f"http://127.0.0.1:{port}"
+    http = httpx.Client(base_url=url)
+    inference.wait_until(lambda: _ok(http, "/readyz"), timeout_s=120, what="inference ready")
+    session = open_session(ZenohSettings(mode="client", connect=[endpoint]))
+    try:
+        yield World(root, server, endpoint, session, inference, url, demo_dir)
+    finally:
+        http.close()
+        inference.stop()
+        session.close()
+        router.close()
+        server.stop()
+
+
+def replay_episode(client: InferenceClient, session: zenoh.Session, path: Path, episode_id: str) -> list[Transition]:
+    """What a rollout worker would send for the recorded episode `path` (chunks asked of the inference service)."""
+    ep = read_episode(path)
+    emb = get_embodiment(ep.meta.embodiment)
+    starts = list(range(0, ep.num_steps, STRIDE))
+    answers = []
+    for k, t in enumerate(starts):
+        views = {v: ep.images[v][t] for v in emb.views}
+        answer = client.act(
+            embodiment=emb.name, instruction=ep.language, state=ep.state[t], views=views, mode="explore",
+            client_id="stand-in-worker", episode_id=episode_id, step=k, residual_adapter=EDGE, return_embedding=True,
+        )  # fmt: skip
+        answers.append(answer)
+    sent = []
+    for k, t in enumerate(starts):
+        a = answers[k]
+        end = min(t + STRIDE, ep.num_steps)
+        done = end >= ep.num_steps
+        nxt = None if done else answers[k + 1]
+        reference = np.asarray(a.base_canonical if a.base_canonical is not None else a.canonical, np.float32)
+        tr = Transition(
+            edge_id=EDGE, env_id="env-0", episode_id=episode_id, step=k, task=ep.meta.task, embodiment=emb.name,
+            obs_ref=ObsRef(recording=path.name, step=t), state=ep.state[t].astype(np.float32),
+            embedding=np.asarray(a.embedding, np.float32), reference_action=reference,
+            executed_action=np.asarray(a.canonical, np.float32)[: end - t], residual=np.zeros((4, 4), np.float32),
+            intervention=k == 1, reward=float((1.0 if done else ep.progress[end]) - ep.progress[t]), done=done,
+            progress=float(ep.progress[t]), subtask=int(ep.subtask[t]), phase="grasp",
+            next_state=None if done else ep.state[end].astype(np.float32),
+            next_embedding=None if nxt is None else np.asarray(nxt.embedding, np.float32),
+            next_reference_action=None if nxt is None else np.asarray(nxt.base_canonical or nxt.canonical, np.float32),
+            next_phase=None if done else "grasp", model_version=a.model_version, residual_version=a.residual_version,
+        )  # fmt: skip
+        publish(session, keys.transitions(EDGE, "env-0"), tr)
+        sent.append(tr)
+    return sent
+
+
+def send_summary(session: zenoh.Session, episode_id: str, recording: str, *, success: bool) -> None:
+    now = datetime.now(UTC)
+    summary = EpisodeSummary(
+        edge_id=EDGE, env_id="env-0", episode_id=episode_id, task="cube_in_bin", embodiment="arm7", split="seen",
+        seed=0, steps=50, task_score=100.0 if success else 0.0, success=success, complete=True, interventions=1,
+        intervention_steps=STRIDE, recording=recording, model_version=0, started_at=now, ended_at=now,
+    )  # fmt: skip
+    publish(session, keys.episodes(EDGE, "env-0"), summary)
+
+
+class HeartbeatTap:
+    def __init__(self, session: zenoh.Session) -> None:
+        self.last: Heartbeat | None = None
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.heartbeat("edge_actor", EDGE), self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.last = codec.decode(sample.payload.to_bytes(), Heartbeat)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _act(client: InferenceClient, path: Path) -> Any:
+    ep = read_episode(path)
+    emb = get_embodiment("arm7")
+    return client.act(
+        embodiment="arm7", instruction=ep.language, state=ep.state[0], views={v: ep.images[v][0] for v in emb.views},
+        mode="eval", residual_adapter=EDGE, seed=5,
+    )  # fmt: skip
+
+
+def test_the_residual_starts_at_zero_learns_reaches_inference_and_refreshes_after_a_vlwa_sync(
+    world: World, tmp_path: Path, until: Callable[..., Any]
+) -> None:
+    edge, http = world.edge(tmp_path / "edge", "edge-a", demos_dir=str(world.demos))
+    client = InferenceClient(world.inference_url)
+    demos = sorted(world.demos.glob("*.mcap"))
+    tap = HeartbeatTap(world.session)
+    try:
+        # Version 1 is the zero residual: the inference service applies it and nothing changes.
+        until(lambda: world.inference_version()["residual_adapters"].get(EDGE, {}).get("version") == 1, 60, "v1")
+        first = _act(client, demos[0])
+        assert first.residual_version == 1
+        np.testing.assert_array_equal(first.canonical, first.base_canonical)
+        st = until(lambda: (s := http.get("/status").json())["demos_loaded"] and s, 120, "demonstrations labelled")
+        assert st["demo_rows"] == sum(-(-read_episode(p, images=False).num_steps // STRIDE) for p in demos)
+
+        # Rollouts flow in; the critic warms up, then the actor moves and new versions reach inference.
+        for i in range(4):
+            replay_episode(client, world.session, demos[i % 2], f"ep-{i}")
+        until(lambda: http.get("/status").json()["online_rows"] >= 20, 60, "rollout rows stored")
+        until(lambda: world.inference_version()["residual_adapters"][EDGE]["version"] >= 3, 120, "trained adapter")
+        later = _act(client, demos[0])
+        assert later.residual_version >= 3
+        diff = np.abs(np.asarray(later.canonical) - np.asarray(later.base_canonical)).max(axis=0)
+        assert diff.max() > 0  # the residual now acts ...
+        assert set(np.flatnonzero(diff)) <= set(ResidualConfig().dims)  # ... on its dimensions only
+        hb = until(lambda: tap.last if tap.last and tap.last.residual_versions.get(EDGE, 0) >= 3 else None, 10, "hb")
+        assert hb.vlwa_version == 0 and "success_rate" in hb.stats
+
+        # A new VLWA version: the edge relabels every stored row with it, warms the critic up, records it.
+        rows_before = http.get("/status").json()
+        publisher = _vlwa_publisher(world, tmp_path)
+        blob = _policy_blob(tmp_path, seed=1)
+        publisher.publish_blob(blob)
+        st = until(lambda: (s := http.get("/status").json())["trained_against"] == 1 and s, 120, "refresh to v1")
+        report = st["last_refresh"]
+        assert report["mode"] == "relabel" and report["to"] == 1 and report["dropped"] == 0
+        assert report["relabelled"] == rows_before["online_rows"] + rows_before["prior_rows"]
+        assert st["refreshes"] == 1
+        events = [e["kind"] for e in http.get("/audit", headers={"authorization": f"Bearer {TOKEN}"}).json()["events"]]
+        assert "vlwa_changed" in events and "refreshed" in events
+        assert 'tandem_edge_refreshes_total{mode="relabel"} 1.0' in http.get("/metrics").text
+        # Warm-up: the actor does not move until the critic has had its updates.
+        actor_updates = st["actor_updates"]
+        replay_episode(client, world.session, demos[0], "ep-after")
+        st = until(lambda: (s := http.get("/status").json())["warmup_left"] == 0 and s, 120, "warm-up done")
+        until(lambda: http.get("/status").json()["actor_updates"] > actor_updates, 60, "actor resumed")
+        v = until(
+            lambda: (a := world.inference_version()["residual_adapters"][EDGE])["trained_against"] == 1 and a, 120,
+            "an adapter trained against v1",
+        )  # fmt: skip
+        assert v["version"] > later.residual_version
+    finally:
+        tap.close()
+        client.close()
+        edge.stop()
+        http.close()
+
+
+def test_sigkill_restores_buffers_and_adapter_and_forwarded_episodes_wait_for_the_consumer(
+    world: World, tmp_path: Path, until: Callable[..., Any]
+) -> None:
+    client = InferenceClient(world.inference_url)
+    demos = sorted(world.demos.glob("*.mcap"))
+    stream = redis.Redis.from_url(world.redis.url)
+    stream.delete(STREAM, "tandem:episodes:forwarded")
+    edge, http = world.edge(tmp_path / "edge", "edge-b1", td3=json.dumps({"warmup_updates": 10, "batch_size": 16}))
+    try:
+        replay_episode(client, world.session, demos[0], "ep-k1")
+        send_summary(world.session, "ep-k1", demos[0].name, success=True)
+        st = until(
+            lambda: (s := http.get("/status").json())["last_checkpoint"]
+            and s["last_checkpoint"]["online_rows"] == s["online_rows"] > 0 and s["forwarded"] == 1 and s,
+            60, "rows checkpointed and the episode forwarded",
+        )  # fmt: skip
+        saved = st["last_checkpoint"]
+        adapter = st["adapter_version"]
+        edge.kill()
+    finally:
+        http.close()
+    assert not edge.alive()
+    # Restarted on the same data directory: buffers, counters and adapter come back from the checkpoint.
+    edge2, http2 = world.edge(tmp_path / "edge", "edge-b2")
+    try:
+        st = http2.get("/status").json()
+        assert (st["online_rows"], st["prior_rows"]) == (saved["online_rows"], saved["prior_rows"])
+        assert st["adapter_version"] >= adapter and st["updates"] >= saved["updates"]
+        assert world.inference_version()["residual_adapters"][EDGE]["version"] >= adapter
+        events = http2.get("/audit", headers={"authorization": f"Bearer {TOKEN}"}).json()["events"]
+        assert any(e["kind"] == "restored" for e in events)
+        # Rollouts resume.
+        replay_episode(client, world.session, demos[1], "ep-k2")
+        until(lambda: http2.get("/status").json()["online_rows"] > saved["online_rows"], 60, "new rows after restart")
+        # The central learner was never running: the forwarded episode waits in the stream for it.
+        reply = stream.xreadgroup(GROUP, "central-0", {STREAM: ">"}, count=10)
+        (entry_id, fields), *_ = reply[0][1]
+        episode = parse_entry(fields)
+        assert episode.summary.episode_id == "ep-k1" and episode.mcap == demos[0].read_bytes()
+        assert [s.decisions for s in episode.segments] == [1]
+        stream.xack(STREAM, GROUP, entry_id)
+        assert stream.xpending(STREAM, GROUP)["pending"] == 0
+    finally:
+        edge2.stop()
+        http2.close()
+        client.close()
+
+
+def _vlwa_publisher(world: World, tmp_path: Path) -> WeightPublisher:
+    registry = WeightRegistry(redis.Redis.from_url(world.redis.url), KEY.encode())
+    pub = WeightPublisher(world.session, registry, ArtifactStore(tmp_path / "central"), KEY.encode())
+    pub.start()
+    return pub
+
+
+def _policy_blob(tmp_path: Path, seed: int) -> bytes:
+    d = tmp_path / f"policy-{seed}"
+    VLWAPolicy.random_init(seed=seed, version=f"seed-{seed}").save(d)
+    return bundle(d)
