@@ -31,11 +31,34 @@ PhaseOf = Callable[[Episode, int], str]
 
 def recorded_phase(ep: Episode, t: int) -> str:
     """The task phase of step t: the one the rollout worker recorded (``/extra/rl`` field ``phase``), else
-    the subtask label (what a demonstration recording has)."""
+    `estimated_phase`, else the subtask label."""
     phases = ep.extras.get("rl", {}).get("phase")
     if isinstance(phases, list) and t < len(phases) and isinstance(phases[t], str) and phases[t]:
         return phases[t]
-    return ep.subtask_label[t] if t < len(ep.subtask_label) else ""
+    return estimated_phase(ep, t) or (ep.subtask_label[t] if t < len(ep.subtask_label) else "")
+
+
+def estimated_phase(ep: Episode, t: int) -> str | None:
+    """The rollout workers' phase (`services.sim_env.rollout.stages`) from what a scripted-expert recording
+    holds: the subtask, the tool's world position and the objects' start placements. A pick is ``grasp``
+    once the tool is within `NEAR_M` of the object's start in the table plane (the object has not moved
+    yet), a carry ``place`` once the tool (holding the object) is that near the target. None for tasks
+    or subtasks this cannot tell (articulated handles, no placements)."""
+    from services.sim_env.rollout.stages import NEAR_M, TASK_STAGES, phase_of
+
+    todo = TASK_STAGES.get(ep.meta.task)
+    placements = ep.meta.variation.get("placements", {})
+    side = next(iter(ep.ee_world), None)
+    if todo is None or side is None or not 0 <= t < ep.num_steps:
+        return None
+    if ep.subtasks_done[t].all():
+        return "done"
+    stage = todo[min(int(ep.subtask[t]), len(todo) - 1)]
+    target = placements.get(stage.focus)
+    if stage.kind == "articulate" or target is None:
+        return None
+    tool = ep.ee_world[side][t][:2, 3]
+    return phase_of(stage.kind, float(np.hypot(*(tool - np.asarray(target[:2])))) < NEAR_M)
 
 
 def decision_steps(num_steps: int, stride: int) -> list[int]:
