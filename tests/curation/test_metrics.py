@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from services.central_learner.curation import metrics as m
+from services.central_learner.curation.quality import quality_features
 
 FS = 100.0
 
@@ -153,3 +154,16 @@ def test_temporal_entropy_is_bounded_and_invariant(seed: int, c: float, shift: f
 
 def test_robust_zscores_of_constant_data_are_zero() -> None:
     assert np.all(m.robust_zscores(np.full(10, 3.0)) == 0.0)
+
+
+def test_quality_features_of_short_or_still_runs_are_undefined() -> None:
+    state = np.zeros((40, 14))
+    state[:, 7:10] = _minimum_jerk(40)
+    valid = np.ones(40, dtype=bool)
+    valid[::11] = False  # longest valid run: 10 steps
+    short = quality_features(state, "arm7", FS, valid, task_score=50.0)
+    assert np.isnan(short["sparc"]) and short["task_score"] == 50.0
+    full = quality_features(state, "arm7", FS, np.ones(40, dtype=bool), task_score=100.0)
+    assert np.isfinite([full[k] for k in ("sparc", "ldlj", "hf_share", "temporal_entropy")]).all()
+    still = quality_features(np.zeros((40, 14)), "arm7", FS, np.ones(40, dtype=bool), task_score=0.0)
+    assert np.isnan(still["ldlj"])

@@ -81,6 +81,9 @@ def test_pipeline_dedups_screens_and_routes(
     assert by_id["human/reliable"].channels == ("explicit", "implicit")
     assert by_id["human/unreliable"].channels == ("implicit",)
     assert by_id["human/unreliable"].pose_confidence == pytest.approx(0.2)
+    # An unreliable pose estimate is not a trajectory to judge: only the outcome counts for it.
+    assert set(by_id["human/unreliable"].quality) == {"task_score"}
+    assert "sparc" in by_id["human/reliable"].quality
     assert by_id["arm-3"].group == "red_cube_in_bin/arm7/scripted"
     assert by_id["arm-3"].quality.keys() >= {"sparc", "ldlj", "hf_share", "spike_rate", "temporal_entropy"}
 

@@ -91,6 +91,16 @@ def _valid_mask(num_steps: int, screen: ScreenResult) -> NDArray[np.bool_]:
     return mask
 
 
+def _quality(d: EpisodeDigest, valid: NDArray[np.bool_], routing: RoutingConfig) -> dict[str, float]:
+    """Quality features; the trajectory ones only where the trajectory will be trained on. A human
+    clip routed to implicit alignment only is judged by its outcome alone: the jitter of an unreliable
+    pose estimate says nothing about the demonstration its video shows."""
+    score = d.outcome.task_score if d.outcome else 0.0
+    if "explicit" not in route(d.source, d.confidence, routing).channels:
+        return {"task_score": float(score)}
+    return quality_features(d.state, d.meta.embodiment, d.fs, valid, score)
+
+
 def _clip(d: EpisodeDigest, valid: NDArray[np.bool_]) -> NDArray[np.uint8]:
     ok = valid[d.clip_steps]
     return d.clip_frames[ok] if ok.any() else d.clip_frames
@@ -110,16 +120,7 @@ def curate(
     valid = [_valid_mask(d.num_steps, s) for d, s in zip(digests, screens, strict=True)]
     passed = [i for i, s in enumerate(screens) if s.passed]
 
-    features = {
-        i: quality_features(
-            digests[i].state,
-            digests[i].meta.embodiment,
-            digests[i].fs,
-            valid[i],
-            digests[i].outcome.task_score if digests[i].outcome else 0.0,
-        )
-        for i in passed
-    }
+    features = {i: _quality(digests[i], valid[i], config.routing) for i in passed}
     embeddings: dict[str, NDArray[np.float32]] = {}
     if passed:
         clips = [_clip(digests[i], valid[i]) for i in passed]

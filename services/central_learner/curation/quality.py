@@ -60,9 +60,11 @@ def longest_valid_run(valid: NDArray[np.bool_]) -> slice:
 
 
 def quality_features(
-    state: F64, embodiment: str, fs: float, valid: NDArray[np.bool_], task_score: float, *, min_steps: int = 10
+    state: F64, embodiment: str, fs: float, valid: NDArray[np.bool_], task_score: float, *, min_steps: int = 12
 ) -> dict[str, float]:
-    """The features of `HIGHER_IS_BETTER` for one episode (NaN where undefined: too short or still)."""
+    """The features of `HIGHER_IS_BETTER` for one episode (NaN where undefined: a side whose longest
+    valid run is shorter than ``min_steps`` (temporal entropy needs more than its 10 bins) or that
+    never moves)."""
     feats: dict[str, list[float]] = {k: [] for k in HIGHER_IS_BETTER if k != "task_score"}
     for pos in ee_positions(state, embodiment):
         seg = longest_valid_run(valid & np.all(np.isfinite(pos), axis=1))
