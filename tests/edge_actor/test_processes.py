@@ -320,3 +320,53 @@ def _policy_blob(tmp_path: Path, seed: int) -> bytes:
     d = tmp_path / f"policy-{seed}"
     VLWAPolicy.random_init(seed=seed, version=f"seed-{seed}").save(d)
     return bundle(d)
+
+
+def test_a_real_rollout_worker_feeds_the_edge_and_its_simulated_operator_takes_over_through_it(
+    world: World, tmp_path: Path, until: Callable[..., Any]
+) -> None:
+    rollouts = tmp_path / "rollouts"
+    stream = redis.Redis.from_url(world.redis.url)
+    stream.delete(STREAM, "tandem:episodes:forwarded")
+    edge, http = world.edge(tmp_path / "edge", "edge-c", recordings_dir=str(rollouts / "sim-0"))
+    worker = ServiceProcess(
+        "services.sim_env",
+        [
+            "--node-id", "sim-0", "--edge-id", EDGE, "--inference-url", world.inference_url,
+            "--data-dir", str(rollouts), "--num-envs", "1", "--episodes", "1", "--max-steps", "40", "--split", "stg",
+            "--chunk-steps", "8", "--heartbeat-interval-s", "0.5", "--operator.enabled", "true",
+            "--operator.api-url", str(http.base_url), "--operator.stall-decisions", "2",
+        ],
+        env=world.env(),
+        log_path=world.root / "sim-0.log",
+    ).start()  # fmt: skip
+    try:
+        record = until(lambda: (e := http.get("/episodes").json()) and e[-1], 180, "the worker's episode summary")
+        assert record["summary"]["env_id"] == "sim-0.0" and record["summary"]["interventions"] >= 1
+        assert record["segments"] and record["forwarded"]
+        st = http.get("/status").json()
+        by_source = _metric_values(http.get("/metrics").text, "tandem_edge_transitions_total")
+        # Every transition is a rollout row; the operator's are prior rows too.
+        assert st["online_rows"] == by_source['source="online"'] + by_source['source="intervention"']
+        assert by_source['source="intervention"'] >= 1 and st["prior_rows"] == by_source['source="intervention"']
+        audit = http.get("/audit", headers={"authorization": f"Bearer {TOKEN}"}).json()["operator"]
+        kinds = [(a["kind"], a["operator"], a["env_id"]) for a in audit]
+        assert ("takeover", "sim-operator", "sim-0.0") in kinds
+        entry = until(lambda: stream.xrange(STREAM), 30, "the forwarded episode")
+        episode = parse_entry(entry[0][1])
+        assert episode.mcap == (rollouts / "sim-0" / record["summary"]["recording"]).read_bytes()
+        assert [s.model_dump() for s in episode.segments] == record["segments"]
+    finally:
+        worker.stop()
+        edge.stop()
+        http.close()
+
+
+def _metric_values(text: str, name: str) -> dict[str, float]:
+    """label set -> value of one metric in a Prometheus exposition."""
+    out: dict[str, float] = {}
+    for line in text.splitlines():
+        if line.startswith(name + "{"):
+            labels, value = line[len(name) + 1 :].rsplit("} ", 1)
+            out[labels] = float(value)
+    return out
