@@ -12,15 +12,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import zenoh
 
+from services.central_learner.publisher import WeightPublisher
+from services.central_learner.registry import WeightRegistry
 from services.sim_env.rollout.recorder import sidecar_path
 from services.sim_env.rollout.stages import PHASES
 from services.sim_env.rollout.transitions import DEFAULT_RESIDUAL_DIMS
+from shared import keys, redis_client
+from shared.artifacts import ArtifactStore
 from shared.canonical import slot
+from shared.chunks import canonicalize_state
+from shared.embodiments import get_embodiment
 from shared.recording import partial_path, read_episode
+from shared.residual import ResidualActor, ResidualConfig, apply_residual, to_blob
 from shared.schemas.operator import Correction, EmergencyStop, Release, Resume, Takeover
+from shared.settings import RedisSettings
 from shared.testing.processes import ServiceProcess
+from shared.testing.redis_server import RedisServer
+from shared.testing.stack import MANIFEST_KEY
 from shared.transport import watch_presence
 from tests.rollout.conftest import Edge, OperatorAPI, Stack, wait_until
 
@@ -114,6 +125,14 @@ def test_operator_takeover_corrections_release_and_estop(stack: Stack, make_edge
     np.testing.assert_allclose(corrected.executed_action[:, GRIPPER], 0.0, atol=1e-6)
     assert not np.allclose(corrected.executed_action, corrected.reference_action[:3])
     assert not corrected.residual.any()
+    # A canonical correction: chunk-relative ee poses (zeros: stay) and an absolute gripper (open).
+    n = len(edge.transitions)
+    stay_open = np.zeros(130)
+    stay_open[GRIPPER] = 1.0
+    edge.send(env_id, Correction(env_id=env_id, operator="alice", space="canonical", actions=[stay_open.tolist()] * 2))
+    wait_until(lambda: any(t.intervention for _, t in edge.transitions[n:]), 30, "the canonical correction", worker)
+    canonical = next(t for _, t in edge.transitions[n:] if t.intervention)
+    np.testing.assert_allclose(canonical.executed_action, np.stack([stay_open] * 2), atol=1e-6)
 
     n = len(edge.transitions)
     edge.send(env_id, Release(env_id=env_id, operator="alice"))
@@ -132,10 +151,10 @@ def test_operator_takeover_corrections_release_and_estop(stack: Stack, make_edge
     # Stopping the worker cut its episode short: incomplete, never a success.
     wait_until(lambda: any(not e.complete for e in edge.episodes), 30, "the cut-short summary")
     cut = next(e for e in edge.episodes if not e.complete)
-    assert not cut.success and cut.interventions == 1 and cut.intervention_steps == 3
+    assert not cut.success and cut.interventions == 1 and cut.intervention_steps == 5
     ep = read_episode(tmp_path / "sim-op" / cut.recording, images=False)
-    assert ep.status == "incomplete" and ep.extras["rl"]["intervention"].sum() == 3
-    assert ep.extras["rl"]["operator"].count("alice") == 3
+    assert ep.status == "incomplete" and ep.extras["rl"]["intervention"].sum() == 5
+    assert ep.extras["rl"]["operator"].count("alice") == 5
 
 
 def test_simulated_operator_takes_over_a_stalled_policy_and_releases(
@@ -204,3 +223,36 @@ def test_a_worker_killed_mid_episode_leaves_an_incomplete_episode(
     fresh = [e for e in edge.episodes if e.episode_id != killed]
     assert len(fresh) == 1 and fresh[0].complete and fresh[0].episode_id != killed
     assert edge.stats("sim-kill").get("recovered_incomplete") == 1
+
+
+def test_the_edges_adapter_shapes_the_executed_chunk_and_is_reported(
+    stack: Stack, make_edge: MakeEdge, redis_server: RedisServer, tmp_path: Path
+) -> None:
+    session = stack.session()
+    edge = make_edge(session, "edge-res")
+    registry = WeightRegistry(redis_client.connect(RedisSettings(url=redis_server.url)), MANIFEST_KEY.encode())
+    publisher = WeightPublisher(
+        session, registry, ArtifactStore(tmp_path / "artifacts"), MANIFEST_KEY.encode(), name="edge-res",
+        kind="residual", announce_key=keys.adapter("edge-res"), inline_max_bytes=8 << 20,
+    )  # fmt: skip
+    publisher.start()
+    actor = ResidualActor(ResidualConfig(hidden=(32,), bound=0.04))
+    torch.manual_seed(0)
+    torch.nn.init.normal_(actor.head.weight, std=0.5)
+    publisher.publish_blob(to_blob(actor))
+    worker = stack.worker(
+        tmp_path, "--max-steps", "2000", "--adapter-retry-s", "0.5", node_id="sim-res", edge_id="edge-res"
+    )
+    wait_until(lambda: any(t.residual_version == 1 for _, t in edge.transitions), 90, "a refined chunk", worker)
+    publisher.close()
+    t = next(t for _, t in edge.transitions if t.residual_version == 1)
+    emb = get_embodiment("arm7")
+    canon_state, _ = canonicalize_state(emb, t.state)
+    refined, low = apply_residual(
+        actor, t.reference_action[None], t.embedding[None], canon_state[None], emb.mask[None].copy()
+    )
+    # The executed chunk is the VLWA's plus the residual, and the reported residual is the adapter's output.
+    np.testing.assert_allclose(t.executed_action, refined[0][: len(t.executed_action)], atol=1e-4)
+    np.testing.assert_allclose(t.residual, low[0], atol=1e-4)
+    assert 0 < np.abs(t.residual).max() <= 0.04 + 1e-6
+    assert edge.stats("sim-res").get("inference_unavailable", 0) == 0
