@@ -16,8 +16,12 @@ details of this setting:
 - Only the first K steps of a chunk execute, so every action that enters a critic is first mapped
   through `executed_projector` (what of the knots those K steps express); the critic never scores
   knots nobody executed, and the actor gets no gradient for them (the L2 term keeps them at zero).
-- The actor loss is -Q plus `actor_l2` times the squared residual (in units of the bound), over
-  gated rows only, so the residual leaves zero only where the critic says it pays. (TD3+BC's
+- The actor loss is -Q plus `actor_l2` times the squared residual (in units of the bound) on gated
+  rows, so the residual leaves zero only where the critic says it pays; on rows outside the gated
+  phases it is only `ungated_l2` times the squared residual. The inference service applies an adapter
+  to every request that names it, so this is what keeps the residual at zero outside the critical
+  stages (exactly zero while nothing else moved it; a worker that executes `base_canonical` outside
+  the gated phases, see the edge's ``GET /gating``, makes the gate exact). (TD3+BC's
   normalisation by mean |Q| is not used: with sparse task rewards Q is near zero early on, and the
   normalised gradient then drives the tanh into saturation.)
 """
@@ -54,6 +58,9 @@ class TD3Config(BaseModel):
     target_noise: float = Field(0.2, ge=0.0, description="target policy smoothing std, as a fraction of the bound")
     target_noise_clip: float = Field(0.5, ge=0.0, description="clip of that noise, as a fraction of the bound")
     actor_l2: float = Field(0.1, ge=0.0, description="weight of the squared residual (in bounds) in the actor loss")
+    ungated_l2: float = Field(
+        1.0, ge=0.0, description="weight of the squared residual on rows outside the gated phases (pulls it to zero)"
+    )
     critic_hidden: tuple[int, ...] = Field((256, 256), description="critic hidden widths")
     warmup_updates: int = Field(
         300, ge=0, description="critic-only updates at start and after every VLWA refresh, before the actor moves"
@@ -165,11 +172,14 @@ class TD3:
         out = {"critic_loss": critic_loss.item(), "q": q1.detach().mean().item(), "target": target.mean().item()}
 
         gated = b["gated"].float()
-        if update_actor and self.updates % cfg.policy_delay == 0 and gated.sum() > 0:
+        if update_actor and self.updates % cfg.policy_delay == 0:
             low = self.actor.act_low(b["reference"], b["embedding"], b["state"])
             q = self.critic.q1(torch.cat([obs.detach(), (self._executed(low, b["steps"]) / bound).flatten(1)], 1))
             l2 = ((low / bound) ** 2).mean(dim=(1, 2))
-            actor_loss = ((-q.squeeze(-1) + cfg.actor_l2 * l2) * gated).sum() / gated.sum()
+            # Gated rows: maximise Q (near zero). Other rows: only the pull to zero, since the inference service
+            # applies the adapter in every phase and it must not act where it does not learn.
+            per_row = gated * (-q.squeeze(-1) + cfg.actor_l2 * l2) + (1.0 - gated) * cfg.ungated_l2 * l2
+            actor_loss = per_row.mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)

@@ -111,8 +111,18 @@ def test_the_actor_does_not_learn_outside_gated_phases() -> None:
     buf = filled(500, gated=False)
     td3 = TD3(CFG, TD3Config(batch_size=64, policy_delay=1))
     train(td3, buf, 50)
-    assert td3.updates == 50 and td3.actor_updates == 0
-    assert (actor_output(td3, buf) == 0).all()
+    assert td3.updates == 50
+    assert (actor_output(td3, buf) == 0).all()  # the critic learned; the residual never left zero
+
+
+def test_outside_gated_phases_a_moved_residual_is_pulled_back_to_zero() -> None:
+    gated = filled(1000)
+    td3 = TD3(CFG, TD3Config(batch_size=128, actor_l2=0.0, policy_delay=1, actor_lr=1e-3, critic_lr=1e-3))
+    train(td3, gated, 300)
+    moved = np.abs(actor_output(td3, gated)).mean()
+    assert moved > 0.3 * CFG.bound
+    train(td3, filled(1000, seed=1, gated=False), 300)
+    assert np.abs(actor_output(td3, gated)).mean() < 0.3 * moved
 
 
 def test_a_checkpoint_resumes_networks_optimisers_and_buffers_exactly(tmp_path: Path) -> None:
