@@ -171,10 +171,11 @@ def make_edge() -> Iterator[Callable[[zenoh.Session, str], Edge]]:
 class OperatorAPI:
     """The edge's operator routes the simulated operator calls, forwarding to the control keys like the edge.
 
-    Bearer token checked (401 otherwise); every accepted call is kept in `calls`.
+    Bearer token checked (401 otherwise); every authorised call is kept in `calls`. `release_status` other
+    than 200 refuses releases with that status (and forwards nothing).
     """
 
-    def __init__(self, edge: Edge) -> None:
+    def __init__(self, edge: Edge, release_status: int = 200) -> None:
         self.calls: list[tuple[str, dict[str, Any]]] = []
         app = FastAPI()
 
@@ -193,6 +194,8 @@ class OperatorAPI:
         def release(body: Release, authorization: str | None = Header(None)) -> dict[str, bool]:
             authorised(authorization)
             self.calls.append(("release", body.model_dump()))
+            if release_status != 200:  # e.g. 409: an edge that restarted and knows no takeover
+                raise HTTPException(release_status, "not under takeover")
             edge.send(body.env_id, body)
             return {"ok": True}
 
@@ -209,11 +212,11 @@ class OperatorAPI:
 
 
 @pytest.fixture
-def operator_api() -> Iterator[Callable[[Edge], OperatorAPI]]:
+def operator_api() -> Iterator[Callable[..., OperatorAPI]]:
     apis: list[OperatorAPI] = []
 
-    def make(edge: Edge) -> OperatorAPI:
-        apis.append(OperatorAPI(edge))
+    def make(edge: Edge, release_status: int = 200) -> OperatorAPI:
+        apis.append(OperatorAPI(edge, release_status))
         return apis[-1]
 
     yield make

@@ -188,6 +188,26 @@ def test_simulated_operator_takes_over_a_stalled_policy_and_releases(
     assert stats.get("operator_takeovers", 0) >= 1 and stats.get("operator_api_failures", 0) == 0
 
 
+def test_simulated_operator_hands_back_when_the_edge_knows_no_takeover(
+    stack: Stack, make_edge: MakeEdge, operator_api: Callable[..., OperatorAPI], tmp_path: Path
+) -> None:
+    edge = make_edge(stack.session(), "edge-409")
+    api = operator_api(edge, release_status=409)
+    worker = stack.worker(
+        tmp_path, "--max-steps", "400", "--operator.enabled", "true", "--operator.api-url", api.url,
+        "--operator.stall-decisions", "2", "--operator.stray-decisions", "0", "--operator.budget-steps", "16",
+        "--operator.cooldown-decisions", "100", node_id="sim-409", edge_id="edge-409",
+    )  # fmt: skip
+
+    def back_to_the_policy() -> bool:
+        flags = [t.intervention for _, t in edge.transitions]
+        return True in flags and False in flags[flags.index(True) :]
+
+    wait_until(back_to_the_policy, 180, "policy transitions after the refused release", worker)
+    assert [c[0] for c in api.calls[:2]] == ["takeover", "release"]
+    wait_until(lambda: edge.stats("sim-409").get("control_release", 0) >= 1, 30, "the local release", worker)
+
+
 def test_simulated_operator_never_takes_over_silently_without_the_edge_api(
     stack: Stack, make_edge: MakeEdge, tmp_path: Path
 ) -> None:

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from typing import TYPE_CHECKING
+from http import HTTPStatus
+from typing import TYPE_CHECKING, Literal
 
 import httpx
 import numpy as np
@@ -37,6 +38,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+ReleaseOutcome = Literal["released", "not_taken_over", "failed"]
+
 
 class EdgeOperatorAPI:
     """The edge actor's operator routes, as a client (bearer token on every call)."""
@@ -46,24 +49,29 @@ class EdgeOperatorAPI:
         self._http = httpx.Client(base_url=base_url.rstrip("/"), timeout=timeout_s, headers=headers)
         self.counts: Counter[str] = Counter()
 
-    def _post(self, route: str, body: BaseModel) -> bool:
+    def _post(self, route: str, body: BaseModel) -> int | None:
+        """The response status (None if the edge could not be reached); failures are logged and counted."""
         try:
             resp = self._http.post(route, json=body.model_dump(mode="json"))
         except httpx.HTTPError as exc:
             self.counts["api_failures"] += 1
             log.warning("operator API %s unreachable: %s", route, exc)
-            return False
+            return None
         if resp.status_code // 100 != 2:
             self.counts["api_failures"] += 1
             log.warning("operator API %s -> %d: %.200s", route, resp.status_code, resp.text)
-            return False
-        return True
+        return resp.status_code
 
     def takeover(self, env_id: str, operator: str) -> bool:
-        return self._post("/operator/takeover", Takeover(env_id=env_id, operator=operator))
+        status = self._post("/operator/takeover", Takeover(env_id=env_id, operator=operator))
+        return status is not None and status // 100 == 2
 
-    def release(self, env_id: str, operator: str) -> bool:
-        return self._post("/operator/release", Release(env_id=env_id, operator=operator))
+    def release(self, env_id: str, operator: str) -> ReleaseOutcome:
+        """released; not_taken_over (409: the edge holds no takeover of this env, e.g. it restarted); or failed."""
+        status = self._post("/operator/release", Release(env_id=env_id, operator=operator))
+        if status is not None and status // 100 == 2:
+            return "released"
+        return "not_taken_over" if status == HTTPStatus.CONFLICT else "failed"
 
     def close(self) -> None:
         self._http.close()
@@ -177,7 +185,7 @@ class SimOperator:
     def release_due(self) -> bool:
         return self.expert is not None and self._release_due
 
-    def request_release(self) -> bool:
+    def request_release(self) -> ReleaseOutcome:
         return self.api.release(self.env_id, self.name)
 
     def end(self) -> None:

@@ -27,7 +27,7 @@ from services.sim_env.registration import env_id as gym_env_id
 from services.sim_env.rollout.control import ControlState, ControlView
 from services.sim_env.rollout.execute import Decision, Mode, execute
 from services.sim_env.rollout.link import Link
-from services.sim_env.rollout.operator import EdgeOperatorAPI, SimOperator
+from services.sim_env.rollout.operator import EdgeOperatorAPI, ReleaseOutcome, SimOperator
 from services.sim_env.rollout.policy import PolicyLink
 from services.sim_env.rollout.recorder import EpisodeRecorder
 from services.sim_env.rollout.stages import current_phase
@@ -36,6 +36,7 @@ from services.sim_env.settings import SimSettings
 from shared import keys
 from shared.recording import EpisodeMeta, Outcome
 from shared.schemas.act import ActResponse
+from shared.schemas.operator import Release
 from shared.schemas.transition import EpisodeSummary, Transition
 
 if TYPE_CHECKING:
@@ -145,7 +146,7 @@ class EnvSlot:
         finally:
             self.ready.set()
             self.done.set()
-            for closable in (self.policy, self.operator.api if self.operator else None, self.env):
+            for closable in (self.policy, self.operator.api if self.operator else None, getattr(self, "env", None)):
                 if closable is not None:
                     closable.close()
 
@@ -315,7 +316,7 @@ class EnvSlot:
                 self._send_pending(run)
                 if time.monotonic() - last_release > _RELEASE_RETRY_S:
                     last_release = time.monotonic()
-                    op.request_release()
+                    self._hand_back(op)
                 self.control.wait_for(lambda v, name=op.name: v.takeover != name, 0.5)
                 continue
             if op is not None and op.expert is not None:
@@ -346,9 +347,19 @@ class EnvSlot:
         op, control = self.operator, self.control
         if op is None or control is None or control.view().takeover != op.name:
             return
-        if op.request_release():
+        if self._hand_back(op) == "released":
             control.wait_for(lambda v: v.takeover != op.name, self.cfg.operator.confirm_timeout_s)
         op.end()
+
+    def _hand_back(self, op: SimOperator) -> ReleaseOutcome:
+        """Release through the edge. If the edge holds no takeover of this env (it restarted, say), no
+        Release will come back: apply it here, which is what the edge believes already."""
+        assert self.control is not None
+        outcome = op.request_release()
+        if outcome == "not_taken_over":
+            log.warning("%s: the edge knows no takeover to release; handing back to the policy here", self.env_id)
+            self.control.apply(Release(env_id=self.env_id, operator=op.name))
+        return outcome
 
     def interrupted(self, mode: Mode) -> bool:
         """Must the chunk being executed stop before its next step?"""
