@@ -1,8 +1,9 @@
 """What the POST /act benchmarks share: a running service to measure, requests, a closed-loop load generator.
 
-`ActWorld` starts an in-process Zenoh router, a private redis-server with the central learner's weight
-publisher (for swaps), and `python -m services.inference` as a child process, so the service's CPU time
-is its own and the load generator (this process) uses the shared client, `AsyncInferenceClient`.
+`ActWorld` starts an in-process Zenoh router, a private redis-server, the central learner's weights service
+(`python -m services.central_learner.weights_service`, for swaps) and `python -m services.inference`, each
+as a child process, so the services' CPU time is their own; the load generator (this process) uses the
+shared client, `AsyncInferenceClient`.
 """
 
 from __future__ import annotations
@@ -19,21 +20,17 @@ import httpx
 import numpy as np
 
 from deploy.zenoh_router import open_router
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import redis_client
-from shared.artifacts import ArtifactStore, bundle
+from shared.artifacts import bundle
 from shared.embodiments import get_embodiment
 from shared.inference_client import AsyncInferenceClient, build_request
 from shared.schemas.act import ActRequest
-from shared.settings import RedisSettings, ZenohSettings
 from shared.testing.ports import free_port
 from shared.testing.processes import ServiceProcess
 from shared.testing.redis_server import RedisServer
-from shared.transport import open_session
 from shared.vlwa import VLWAPolicy
 
 KEY = "benchmark-manifest-key"
+ADMIN_TOKEN = "benchmark-admin-token"
 
 
 def load_average() -> str:
@@ -62,50 +59,67 @@ def policy_blob(seed: int) -> bytes:
 
 
 class ActWorld:
-    """Router, redis-server + publisher, and the inference service process; `url` is the service."""
+    """Router, redis-server, the central learner's weights service and the inference service, each a process
+    of its own (the router runs in this one); `url` is the inference service."""
 
     def __init__(self, *, env: dict[str, str] | None = None) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="act-bench-")
         tmp = Path(self._tmp.name)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
+        self.url = f"http://127.0.0.1:{free_port()}"
+        self.weights_url = f"http://127.0.0.1:{free_port()}"
         self._router = open_router([self.endpoint])
         self._redis = RedisServer(tmp / "redis").start()
-        self._session = open_session(ZenohSettings(mode="client", connect=[self.endpoint]))
-        registry = WeightRegistry(redis_client.connect(RedisSettings(url=self._redis.url)), KEY.encode())
-        self.publisher = WeightPublisher(
-            self._session, registry, ArtifactStore(tmp / "artifacts"), KEY.encode(), chunk_size=1 << 20
+        common = {"TANDEM_MANIFEST_KEY": KEY, "TANDEM_ZENOH_CONNECT": json.dumps([self.endpoint])}
+        self.weights = ServiceProcess(
+            "services.central_learner.weights_service",
+            env={
+                **common,
+                "TANDEM_CENTRAL_PORT": self.weights_url.rsplit(":", 1)[1],
+                "TANDEM_CENTRAL_DATA_DIR": str(tmp / "central"),
+                "TANDEM_REDIS_URL": self._redis.url,
+                "TANDEM_ADMIN_TOKEN": ADMIN_TOKEN,
+                "TANDEM_CENTRAL_LOG_LEVEL": "WARNING",
+            },
+            log_path=tmp / "weights.log",
         )
-        self.publisher.start()
-        service_env = {
-            "TANDEM_MANIFEST_KEY": KEY,
-            "TANDEM_ZENOH_CONNECT": json.dumps([self.endpoint]),
-            "TANDEM_INFERENCE_PORT": str(self.port),
-            "TANDEM_INFERENCE_LOG_LEVEL": "WARNING",
-            **(env or {}),
-        }
-        self.log_path = tmp / "inference.log"
-        self.service = ServiceProcess("services.inference", env=service_env, log_path=self.log_path)
+        self.service = ServiceProcess(
+            "services.inference",
+            env={
+                **common,
+                "TANDEM_INFERENCE_PORT": self.url.rsplit(":", 1)[1],
+                "TANDEM_INFERENCE_LOG_LEVEL": "WARNING",
+                **(env or {}),
+            },
+            log_path=tmp / "inference.log",
+        )
+        self._admin = httpx.Client(
+            base_url=self.weights_url, headers={"Authorization": f"Bearer {ADMIN_TOKEN}"}, timeout=120
+        )
 
     def __enter__(self) -> ActWorld:
+        self.weights.start()
+        self.weights.wait_until(lambda: _answers(f"{self.weights_url}/healthz"), timeout_s=180, what="healthy")
         self.service.start()
-        self.service.wait_until(self._ready, timeout_s=180, what="ready")
+        self.service.wait_until(lambda: _answers(f"{self.url}/readyz"), timeout_s=180, what="ready")
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         self.service.stop()
-        self.publisher.close()
-        self._session.close()
+        self.weights.stop()
+        self._admin.close()
         self._redis.stop()
         self._router.close()
         self._tmp.cleanup()
 
-    def _ready(self) -> bool:
-        try:
-            return httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
+    def upload(self, blob: bytes) -> int:
+        """Store a candidate with the central learner (not announced yet); returns its version."""
+        r = self._admin.post("/admin/weights/candidates", content=blob)
+        r.raise_for_status()
+        return int(r.json()["version"])
+
+    def publish(self, version: int) -> None:
+        self._admin.post(f"/admin/weights/{version}/publish").raise_for_status()
 
     def metrics(self) -> dict[str, float]:
         """The service's unlabelled metric samples, by name."""
@@ -118,6 +132,13 @@ class ActWorld:
 
     def served_version(self) -> int | None:
         return httpx.get(f"{self.url}/version", timeout=10).json()["model_version"]
+
+
+def _answers(url: str) -> bool:
+    try:
+        return httpx.get(url, timeout=2).status_code == 200
+    except httpx.TransportError:
+        return False
 
 
 @dataclass

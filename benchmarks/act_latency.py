@@ -1,13 +1,14 @@
 """POST /act latency: the in-process policy call (the floor), HTTP at concurrency 1/4/16/64, p99 during swaps.
 
-Starts a Zenoh router, a redis-server with the central learner's publisher and `python -m services.inference`
-(random init, default settings) as a child process; this process is the load (closed-loop clients of
+Starts a Zenoh router, a redis-server, the central learner's weights service and `python -m services.inference`
+(random init, default settings), the services as child processes; this process is the load (closed-loop clients of
 `shared.inference_client.AsyncInferenceClient`, msgpack, 64x64 raw views, arm7). Then:
 
 1. floor: `VLWAPolicy.act_batch` on one request in this process (same architecture), median of many;
 2. HTTP p50/p99 and throughput at 1, 4, 16 and 64 concurrent clients, with the mean batch size the
    service reports and its own timing split (decode, queue, model) at concurrency 1;
-3. weight swaps under load: at 16 clients, new versions are published through the real publisher; every
+3. weight swaps under load: at 16 clients, versions uploaded beforehand are published through the weights
+   service's admin API (its publisher announces them, nodes fetch them over Zenoh); every
    request in flight between a publish and the first answer from the new version counts as "during the
    swap" (the fetch over Zenoh, unpacking, loading and the smoke test all fall in that window).
 
@@ -55,16 +56,16 @@ def floor_ms(threads: int, repeats: int = 60) -> float:
 async def swaps(world: ActWorld, count: int, seconds_between: float) -> tuple[Load, list[tuple[float, float]]]:
     """Closed-loop load at SWAP_CLIENTS while `count` new versions are published; returns the load and the
     (publish, first new answer) windows."""
-    blobs = [policy_blob(seed) for seed in range(1, count + 1)]
+    versions = [world.upload(policy_blob(seed)) for seed in range(1, count + 1)]  # stored before the load starts
     loop = asyncio.get_running_loop()
     windows: list[tuple[float, float]] = []
     stop = asyncio.Event()
     load_task = asyncio.ensure_future(closed_loop(world.url, act_request(), SWAP_CLIENTS, 0.0, warmup_s=1.0, stop=stop))
     await asyncio.sleep(1.0 + seconds_between)
-    for blob in blobs:
+    for version in versions:
         t_pub = loop.time()
-        ann = await asyncio.to_thread(world.publisher.publish_blob, blob)
-        while world.served_version() != ann.manifest.version:
+        await asyncio.to_thread(world.publish, version)
+        while await asyncio.to_thread(world.served_version) != version:
             await asyncio.sleep(0.02)
         windows.append((t_pub, loop.time()))
         await asyncio.sleep(seconds_between)
@@ -72,13 +73,18 @@ async def swaps(world: ActWorld, count: int, seconds_between: float) -> tuple[Lo
     return await load_task, windows
 
 
-def during(load: Load, windows: list[tuple[float, float]]) -> np.ndarray:
+def split_by_swaps(load: Load, windows: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Latencies of the requests in flight during a swap window, and of all the others (same run)."""
     lat = load.latencies_ms
     sent, done = np.array(load.sent), np.array(load.done)
     hit = np.zeros(len(sent), bool)
     for a, b in windows:
         hit |= (sent <= b) & (done >= a)
-    return lat[hit]
+    return lat[hit], lat[~hit]
+
+
+def verdict(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
 
 
 def main() -> None:
@@ -88,9 +94,9 @@ def main() -> None:
     parser.add_argument("--torch-threads", type=int, default=1, help="the service's (and the floor's) torch threads")
     args = parser.parse_args()
     print(f"start: {load_average()}; torch threads {args.torch_threads}")
-    floor = floor_ms(args.torch_threads)
     results: dict[int, Load] = {}
     with ActWorld(env={"TANDEM_INFERENCE_TORCH_THREADS": str(args.torch_threads)}) as world:
+        floor = floor_ms(args.torch_threads)  # right before the HTTP runs, the services idle
         for c in CONCURRENCY:
             before = world.metrics()
             results[c] = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds))
@@ -108,22 +114,23 @@ def main() -> None:
         )
     dec, queue, model = np.median(np.array(base.server_ms), axis=0)
     print(f"server timing at 1 client (median): decode {dec:.2f} ms, queue {queue:.2f} ms, model {model:.1f} ms")
-    swap_lat = during(swap_load, windows)
-    p99_swap = float(np.percentile(swap_lat, 99)) if len(swap_lat) else float("nan")
-    p99_no_swap = results[SWAP_CLIENTS].pct(99)
+    print(f"HTTP p50 at 1 client minus the service's own median model time: {base.pct(50) - model:.1f} ms")
+    swap_lat, calm_lat = split_by_swaps(swap_load, windows)
+    p99_swap, p99_calm = (float(np.percentile(x, 99)) if len(x) else float("nan") for x in (swap_lat, calm_lat))
     window_s = [b - a for a, b in windows]
     print(
-        f"swaps at {SWAP_CLIENTS} clients: {len(windows)} swaps, publish-to-served {np.mean(window_s):.2f} s mean, "
-        f"{len(swap_lat)} requests during them, p99 {p99_swap:.1f} ms (without swap {p99_no_swap:.1f} ms), "
+        f"swaps at {SWAP_CLIENTS} clients: {len(windows)} swaps, publish-to-served {np.mean(window_s):.2f} s mean; "
+        f"p99 of the {len(swap_lat)} requests during them {p99_swap:.1f} ms, of the {len(calm_lat)} others in the "
+        f"same run {p99_calm:.1f} ms (the {SWAP_CLIENTS}-client run above: {results[SWAP_CLIENTS].pct(99):.1f} ms); "
         f"errors {len(swap_load.errors)}, versions seen {sorted(set(swap_load.versions))}"
     )
     overhead = base.pct(50) - floor
     ratio = results[16].throughput / base.throughput
+    swap_ratio = p99_swap / p99_calm
     print("\ntargets:")
-    print(f"  p50 overhead at 1 client: {overhead:.1f} ms (target <= 3 ms): {'PASS' if overhead <= 3 else 'FAIL'}")
-    print(f"  throughput 16 vs 1 client: {ratio:.2f}x (target >= 3x): {'PASS' if ratio >= 3 else 'FAIL'}")
-    swap_ratio = p99_swap / p99_no_swap
-    print(f"  p99 during swap / without: {swap_ratio:.2f}x (target <= 2x): {'PASS' if swap_ratio <= 2 else 'FAIL'}")
+    print(f"  p50 overhead at 1 client: {overhead:.1f} ms (target <= 3 ms): {verdict(overhead <= 3)}")
+    print(f"  throughput 16 vs 1 client: {ratio:.2f}x (target >= 3x): {verdict(ratio >= 3)}")
+    print(f"  p99 during swap / without, same run: {swap_ratio:.2f}x (target <= 2x): {verdict(swap_ratio <= 2)}")
     errors = sum(len(r.errors) for r in results.values()) + len(swap_load.errors)
     print(f"  errors: {errors}")
     print(f"end: {load_average()}")

@@ -22,7 +22,7 @@ import numpy as np
 
 from services.inference.metrics import Metrics
 from services.inference.serving import Adapter, ModelSlot, Served
-from shared.artifacts import unbundle
+from shared.artifacts import read_bundle
 from shared.embodiments import EMBODIMENTS
 from shared.residual import from_blob
 from shared.schemas.manifest import WeightManifest
@@ -35,6 +35,11 @@ log = logging.getLogger(__name__)
 Kind = Literal["vlwa", "residual"]
 
 
+SMOKE_FLOW_STEPS = 2
+"""Integration steps of the smoke test: every weight takes part in any step, and fewer steps cost less CPU
+while a swap shares the cores with serving."""
+
+
 def smoke_test(policy: VLWAPolicy) -> None:
     """One chunk per embodiment on blank views; raises unless every output is finite and of the right shape."""
     size = policy.config.vlm.vision.image_size
@@ -43,7 +48,7 @@ def smoke_test(policy: VLWAPolicy) -> None:
         PolicyRequest(dict.fromkeys(emb.views, blank), "smoke test", np.zeros(emb.native_dim), name)
         for name, emb in EMBODIMENTS.items()
     ]
-    for req, res in zip(requests, policy.act_batch(requests), strict=True):
+    for req, res in zip(requests, policy.act_batch(requests, steps=SMOKE_FLOW_STEPS), strict=True):
         H, d = policy.config.expert.horizon, EMBODIMENTS[req.embodiment].native_dim
         if res.native.shape != (H, d) or not (np.isfinite(res.native).all() and np.isfinite(res.canonical).all()):
             raise ValueError(f"smoke test: {req.embodiment} chunk is not finite ({H}, {d})")
@@ -77,7 +82,11 @@ class WeightIntake:
         if self.work_dir is not None:
             self.work_dir.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix=f"vlwa-v{manifest.version}-", dir=self.work_dir) as d:
-            unbundle(blob, Path(d))
+            # A throwaway directory: plain writes, no fsync (unlike `unbundle`, which writes for keeps).
+            for rel, data in read_bundle(blob).items():
+                path = Path(d) / rel
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(data)
             policy = VLWAPolicy.load(Path(d))  # reads everything into memory; the directory can go
         smoke_test(policy)
         previous = self.slot.serve(Served(policy, manifest.version, "announced", time.time(), manifest))
