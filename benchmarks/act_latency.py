@@ -36,21 +36,27 @@ CONCURRENCY = (1, 4, 16, 64)
 SWAP_CLIENTS = 16
 
 
-def floor_ms(threads: int, repeats: int = 60) -> float:
-    """Median in-process `act_batch` of one request (decoded views, no HTTP), with the service's torch threads."""
+def floor_ms(threads: int, batches: tuple[int, ...] = (1, 8, 16), repeats: int = 30) -> dict[int, float]:
+    """Median in-process `act_batch` time (decoded views, no HTTP) per batch size, with the service's torch threads.
+
+    Batch 1 is the floor; the larger batches bound what any server can reach with this policy on this machine."""
     torch.set_num_threads(threads)
     policy = VLWAPolicy.random_init(seed=0)
     req = act_request()
     views = {name: np.frombuffer(img.data, np.uint8).reshape(img.shape) for name, img in req.images.items()}
-    one = [PolicyRequest(views, req.instruction, np.asarray(req.state), req.embodiment)]
-    for _ in range(5):
-        policy.act_batch(one)
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        policy.act_batch(one)
-        times.append(time.perf_counter() - t)
-    return float(np.median(times) * 1000)
+    one = PolicyRequest(views, req.instruction, np.asarray(req.state), req.embodiment)
+    out = {}
+    for b in batches:
+        batch = [one] * b
+        for _ in range(3):
+            policy.act_batch(batch)
+        times = []
+        for _ in range(repeats if b == 1 else max(5, repeats // b)):
+            t = time.perf_counter()
+            policy.act_batch(batch)
+            times.append(time.perf_counter() - t)
+        out[b] = float(np.median(times) * 1000)
+    return out
 
 
 async def swaps(world: ActWorld, count: int, seconds_between: float) -> tuple[Load, list[tuple[float, float]]]:
@@ -96,7 +102,8 @@ def main() -> None:
     print(f"start: {load_average()}; torch threads {args.torch_threads}")
     results: dict[int, Load] = {}
     with ActWorld(env={"TANDEM_INFERENCE_TORCH_THREADS": str(args.torch_threads)}) as world:
-        floor = floor_ms(args.torch_threads)  # right before the HTTP runs, the services idle
+        in_process = floor_ms(args.torch_threads)  # right before the HTTP runs, the services idle
+        floor = in_process[1]
         for c in CONCURRENCY:
             before = world.metrics()
             results[c] = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds))
@@ -107,6 +114,10 @@ def main() -> None:
         swap_load, windows = asyncio.run(swaps(world, args.swaps, seconds_between=2.5))
     base = results[1]
     print(f"\nin-process policy call (floor): p50 {floor:.1f} ms")
+    for b, ms in in_process.items():
+        if b > 1:
+            gain = (b / ms) / (1 / floor)
+            print(f"  in-process batch of {b}: {ms:.1f} ms = {b / ms * 1000:.0f} chunks/s, {gain:.2f}x batch 1")
     print(f"{'clients':>8} {'p50 ms':>8} {'p99 ms':>8} {'req/s':>8} {'batch':>6} {'errors':>7}")
     for c, r in results.items():
         print(
