@@ -42,9 +42,13 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         cfg.insert_json5("listen/endpoints", json.dumps(settings.listen))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    # Clients keep retrying a lost router instead of giving up, so a router restart is survivable.
+    # Clients keep retrying a lost router instead of giving up, so a router restart is survivable;
+    # capping the backoff at 1 s (Zenoh's default grows to 4 s) bounds how long a restart costs.
     if settings.mode == "client":
         cfg.insert_json5("connect/timeout_ms", json.dumps(int(settings.timeout_s * 1000)))
+    cfg.insert_json5(
+        "connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2})
+    )
     return cfg
 
 
