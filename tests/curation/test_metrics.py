@@ -128,6 +128,16 @@ def test_spike_detection_is_scale_free(idx: int, jump: float, c: float) -> None:
     assert np.array_equal(m.motion_spikes(c * x, FS), found)
 
 
+def test_holds_do_not_turn_starts_and_stops_into_spikes() -> None:
+    reach = _minimum_jerk(30)
+    hold = np.repeat(reach[-1:], 60, axis=0)
+    back = _minimum_jerk(30)[::-1]
+    x = np.concatenate([np.repeat(reach[:1], 60, axis=0), reach, hold, back, np.repeat(back[-1:], 60, axis=0)])
+    assert len(m.motion_spikes(x, FS)) == 0
+    x[100] += 0.01  # but a 1 cm glitch during the hold is one
+    assert 100 in m.motion_spikes(x, FS)
+
+
 def test_still_trajectory_has_no_spikes() -> None:
     assert len(m.motion_spikes(np.full((80, 3), 0.25), FS)) == 0
 

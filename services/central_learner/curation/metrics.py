@@ -170,20 +170,29 @@ def robust_zscores(values: ArrayLike, atol: float = 1e-9) -> F64:
     return (v - med) / scale
 
 
-def motion_spikes(x: ArrayLike, fs: float, k: float = 8.0, atol: float = 1e-6) -> NDArray[np.int64]:
+def motion_spikes(
+    x: ArrayLike, fs: float, k: float = 8.0, moving_share: float = 0.1, atol: float = 1e-6
+) -> NDArray[np.int64]:
     """Indices of motion spikes in a ``(T, d)`` trajectory.
 
     Definition (no standard one exists): let ``a_t = ||x_{t+1} - 2 x_t + x_{t-1}|| fs^2`` be the
-    acceleration magnitude at sample t (t = 1 .. T-2). A spike is a sample whose robust z-score
-    ``(a_t - median(a)) / (1.4826 MAD(a))`` exceeds ``k`` and whose acceleration also exceeds ``atol``
-    (so numerical noise on a still trajectory is not a spike). A one-sample jump in position shows up
-    as a pair of adjacent spikes (t-1 and t); both indices are returned, indexed into ``x``.
-    Robust statistics keep the threshold relative to the trajectory's own motion, so a vigorous but
-    smooth reach has no spikes and one glitch in a slow motion does.
+    acceleration magnitude at sample t (t = 1 .. T-2), and call a sample moving when its speed is at
+    least ``moving_share`` of the peak speed. A spike is a sample whose acceleration exceeds the
+    moving samples' median by more than ``k`` times their spread (1.4826 MAD), and ``atol`` in any
+    case (so numerical noise on a still trajectory is not a spike). The yardstick comes from the
+    moving samples only, so long holds (zero acceleration) do not turn every ordinary start and stop
+    into a spike, while one glitch in a slow motion still is one. A one-sample jump in position shows
+    up as adjacent spikes (t-1 and t); both indices are returned, indexed into ``x``.
     """
-    a = np.linalg.norm(derivative(x, fs, 2), axis=1)
-    z = robust_zscores(a, atol=atol)
-    return (np.nonzero((z > k) & (a > atol))[0] + 1).astype(np.int64)
+    arr = _as_trajectory(x)
+    a = np.linalg.norm(derivative(arr, fs, 2), axis=1)
+    speed = np.linalg.norm(derivative(arr, fs, 1), axis=1)
+    v = np.maximum(speed[:-1], speed[1:])  # the speed on either side of each acceleration sample
+    moving = v >= moving_share * v.max() if len(v) and v.max() > 0 else np.zeros(len(a), dtype=bool)
+    ref = a[moving] if moving.sum() >= 3 else a
+    med = np.median(ref)
+    scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(ref - med))), atol)
+    return (np.nonzero(((a - med) / scale > k) & (a > atol))[0] + 1).astype(np.int64)
 
 
 def temporal_entropy(x: ArrayLike, n_bins: int = 10) -> float:

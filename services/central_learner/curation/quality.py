@@ -32,8 +32,9 @@ HIGHER_IS_BETTER: Mapping[str, bool] = MappingProxyType(
 )
 """Every feature the score uses, and its direction."""
 
-HF_CUTOFF_HZ = 5.0
-"""Above this, velocity content is tremor or jitter rather than a reach (fs is 10-30 Hz here)."""
+HF_BAND_SHARE = 0.5
+"""The upper half of the resolvable band (above fs / 4) counts as high frequency: at 10 Hz control
+that is 2.5 Hz and up, where tremor and jitter live, well above a reach's 0.5-1 Hz."""
 
 _Z_CLIP = 6.0  # one absurd metric must not outvote all the others
 
@@ -77,7 +78,8 @@ def quality_features(
         stats = metrics.derivative_stats(x, fs)
         feats["sparc"].append(metrics.sparc(speed, fs))
         feats["ldlj"].append(metrics.ldlj(speed, fs))
-        feats["hf_share"].append(metrics.high_frequency_share(metrics.derivative(x, fs), fs, HF_CUTOFF_HZ))
+        cutoff = HF_BAND_SHARE * fs / 2
+        feats["hf_share"].append(metrics.high_frequency_share(metrics.derivative(x, fs), fs, cutoff))
         feats["spike_rate"].append(len(metrics.motion_spikes(x, fs)) * fs / len(x))
         feats["jerk_rms"].append(stats.jerk_rms)
         feats["temporal_entropy"].append(metrics.temporal_entropy(x))
