@@ -75,6 +75,7 @@ class Runtime:
 
     async def close(self) -> None:
         self._closing.set()
+        self.intake.close()  # a start-up wait for weights ends now
         if self._startup is not None:
             await asyncio.to_thread(self._startup.join, 15)
         for follower in self.followers.values():
@@ -103,7 +104,8 @@ class Runtime:
             )  # fmt: skip
             if self._closing.is_set():
                 return
-            self.followers = {"adapters": adapters.start(), "vlwa": vlwa.start()}
+            self.followers["adapters"] = adapters.start()
+            self.followers["vlwa"] = vlwa.start()
             # start() catches up but does not say whether anything is announced; asking again does
             # (a repeat of an announcement is ignored as a duplicate).
             replies = vlwa.catch_up()

@@ -129,7 +129,9 @@ class Outcome:
 def run_batch(
     served: Served, adapters: Mapping[str, Adapter], jobs: Sequence[Job], batch_id: int = 0
 ) -> list[Outcome | Exception]:
-    """Run `jobs` as one policy batch on `served` (seeded jobs draw their own noise) and apply residuals."""
+    """Run `jobs` as one policy batch on `served` (seeded jobs draw their own noise) and apply residuals.
+
+    Failures are per job (an Exception in its place), so one bad request never fails its batch-mates."""
     t0 = time.perf_counter()
     results = _act(served.policy, jobs)
     refined = _residuals(served, adapters, jobs, results)
@@ -139,29 +141,43 @@ def run_batch(
         if isinstance(result, Exception) or isinstance(ref, Exception):
             outcomes.append(result if isinstance(result, Exception) else ref)  # type: ignore[arg-type]
             continue
-        emb = get_embodiment(job.request.embodiment)
-        canonical, residual_version = (result.canonical, None) if ref is None else ref  # type: ignore[misc]
-        native = result.native if ref is None else served.policy.action_space.native(emb, canonical, job.request.state)
-        world = None if job.camera_world is None else native_to_world(emb, native, job.camera_world)
-        # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
-        if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):
-            outcomes.append(NonFiniteOutputError("the policy produced non-finite actions (state values out of range?)"))
-            continue
-        outcomes.append(
-            Outcome(
-                native=native,
-                native_world=world,
-                canonical=canonical,
-                base_canonical=None if ref is None else result.canonical,
-                embedding=result.embedding,
-                version=served.version,
-                residual_version=residual_version,
-                batch_id=batch_id,
-                batch_size=len(jobs),
-                model_ms=model_ms,
-            )
-        )
+        try:
+            outcomes.append(_outcome(served, job, result, ref, batch_id=batch_id, batch_size=len(jobs), model_ms=model_ms))
+        except Exception as exc:
+            log.exception("post-processing a chunk failed")
+            outcomes.append(exc)
     return outcomes
+
+
+def _outcome(
+    served: Served,
+    job: Job,
+    result: ActResult,
+    ref: tuple[NDArray[np.float32], int] | None,
+    *,
+    batch_id: int,
+    batch_size: int,
+    model_ms: float,
+) -> Outcome | Exception:
+    emb = get_embodiment(job.request.embodiment)
+    canonical, residual_version = (result.canonical, None) if ref is None else ref
+    native = result.native if ref is None else served.policy.action_space.native(emb, canonical, job.request.state)
+    world = None if job.camera_world is None else native_to_world(emb, native, job.camera_world)
+    # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
+    if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):
+        return NonFiniteOutputError("the policy produced non-finite actions (state values out of range?)")
+    return Outcome(
+        native=native,
+        native_world=world,
+        canonical=canonical,
+        base_canonical=None if ref is None else result.canonical,
+        embedding=result.embedding,
+        version=served.version,
+        residual_version=residual_version,
+        batch_id=batch_id,
+        batch_size=batch_size,
+        model_ms=model_ms,
+    )
 
 
 def _act(policy: VLWAPolicy, jobs: Sequence[Job]) -> list[ActResult | Exception]:

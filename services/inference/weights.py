@@ -76,6 +76,7 @@ class WeightIntake:
         self._lock = threading.Lock()
         self._events = threading.Condition(self._lock)
         self._settled: Counter[str] = Counter()  # announcements loaded or failed, for the start-up wait
+        self._closed = False
 
     def load_vlwa(self, manifest: WeightManifest, blob: bytes) -> None:
         t0 = time.perf_counter()
@@ -123,6 +124,11 @@ class WeightIntake:
             self._events.notify_all()
 
     def wait_settled(self, kind: Kind, timeout_s: float) -> bool:
-        """Wait until an announcement of `kind` has been loaded or has failed."""
+        """Wait until an announcement of `kind` has been loaded or has failed (or `close` is called)."""
         with self._events:
-            return self._events.wait_for(lambda: self._settled[kind] > 0, timeout_s)
+            return self._events.wait_for(lambda: self._settled[kind] > 0 or self._closed, timeout_s)
+
+    def close(self) -> None:
+        with self._events:
+            self._closed = True
+            self._events.notify_all()
