@@ -142,10 +142,11 @@ def run_batch(
             outcomes.append(result if isinstance(result, Exception) else ref)  # type: ignore[arg-type]
             continue
         try:
-            outcomes.append(_outcome(served, job, result, ref, batch_id=batch_id, batch_size=len(jobs), model_ms=model_ms))
+            out = _outcome(served, job, result, ref, batch_id=batch_id, batch_size=len(jobs), model_ms=model_ms)
         except Exception as exc:
             log.exception("post-processing a chunk failed")
-            outcomes.append(exc)
+            out = exc
+        outcomes.append(out)
     return outcomes
 
 
