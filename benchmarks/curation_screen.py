@@ -9,7 +9,8 @@ truth, which the pipeline never reads.
 
 An episode counts as detected for a kind when the screen reports the matching finding (removal or
 invalid steps); precision counts every episode that got the finding. A frozen-view injection that
-hid no visible change (`invisible_freezes`) is left out of that kind's score and reported apart.
+hid no visible change (`invisible_freezes`), and an action corruption of a clip that records no
+action at all (`no_op_injections`), are left out of their kind's score and reported apart.
 Targets: precision and recall >= 0.95 per kind; near-duplicates removed >= 90% while >= 95% of the
 unique clean episodes are kept.
 
@@ -114,6 +115,18 @@ def invisible_freezes(root: Path, episodes: int, rate: float, seed: int) -> set[
     return out
 
 
+def no_op_injections(root: Path, manifest: DatasetManifest) -> set[str]:
+    """Action corruptions of clips that record no action at all (a human clip whose pose was never
+    found): shifting or spiking NaN changes nothing."""
+    out = set()
+    for e in manifest.episodes:
+        ep = read_episode(root / e.path, images=False)
+        injected = ep.ground_truth.get(GROUND_TRUTH_KEY, [])
+        if injected and injected[0]["kind"] in ("action_lag", "action_spike") and not np.isfinite(ep.action).any():
+            out.add(e.episode_id)
+    return out
+
+
 def ground_truth(root: Path, record: EpisodeRecord) -> dict:
     return read_episode(root / record.path, images=False).ground_truth
 
@@ -130,7 +143,7 @@ def _counts(injected: dict[str, str | None], found: dict[str, set[str]], kind: s
     return tp, fp, fn
 
 
-def score(root: Path, manifest: DatasetManifest, invisible: set[str]) -> bool:
+def score(root: Path, manifest: DatasetManifest, invisible: set[str], no_op: set[str]) -> bool:
     truth = {e.episode_id: ground_truth(root, e) for e in manifest.episodes}
     injected = {
         eid: (gt[GROUND_TRUTH_KEY][0]["kind"] if gt.get(GROUND_TRUTH_KEY) else None) for eid, gt in truth.items()
@@ -140,11 +153,14 @@ def score(root: Path, manifest: DatasetManifest, invisible: set[str]) -> bool:
     print(f"\n{'corruption kind':<18} {'finding':<22} {'injected':>8} {'TP':>4} {'FP':>4} {'FN':>4} "
           f"{'precision':>9} {'recall':>7}")  # fmt: skip
     for kind, reason in KIND_TO_REASON.items():
-        ids = set(injected) - (invisible if kind == "frozen_frames" else set())
+        ids = set(injected) - (invisible if kind == "frozen_frames" else set()) - no_op
         tp, fp, fn = _counts(injected, found, kind, ids)
         precision, recall = tp / max(tp + fp, 1), tp / max(tp + fn, 1)
         ok &= precision >= 0.95 and recall >= 0.95
         print(f"{kind:<18} {reason:<22} {tp + fn:>8} {tp:>4} {fp:>4} {fn:>4} {precision:>9.3f} {recall:>7.3f}")
+    if no_op:
+        kinds = Counter(injected[eid] for eid in no_op)
+        print(f"  left out: {dict(kinds)} injected into clips that record no action (all NaN)")
     if invisible:
         tp, fp, fn = _counts(injected, found, "frozen_frames", set(injected))
         print(
@@ -205,7 +221,7 @@ def main() -> None:
         print(
             f"\ncorpus: {n} episodes in {len(GROUPS)} groups, generated in {t1 - t0:.0f} s; curated in {t2 - t1:.0f} s"
         )
-        ok = score(root, result.manifest, invisible)
+        ok = score(root, result.manifest, invisible, no_op_injections(root, result.manifest))
     print(f"\ntargets met: {ok}")
 
 

@@ -125,14 +125,34 @@ def test_low_quality_is_relative_and_rare_scenes_are_protected() -> None:
 
 
 @settings(max_examples=20, deadline=None)
-@given(st.floats(0.01, 100.0), st.floats(-10.0, 10.0))
-def test_selection_ignores_the_quality_scale(scale: float, shift: float) -> None:
-    x, q = _group(3)
+@given(st.floats(1.0, 100.0), st.floats(-10.0, 10.0))
+def test_selection_ignores_shift_and_scale_above_the_floor(scale: float, shift: float) -> None:
+    x, q = _group(3)  # spread ~0.15, above the 0.1 floor, and scaling up keeps it above
     q[7] = -4.0
     a = select_group(x, q, SelectionConfig())
     b = select_group(x, scale * q + shift, SelectionConfig())
     assert np.array_equal(a.keep, b.keep)
     assert np.array_equal(a.reason, b.reason)
+
+
+def test_a_flat_group_does_not_condemn_a_hair() -> None:
+    x, _ = _group(4)
+    q = np.zeros(len(x))
+    q[5] = -0.05  # every score equal but one, a hair lower: MAD is 0, the floor holds
+    assert select_group(x, q, SelectionConfig()).keep.all()
+    q[5] = -2.0
+    assert select_group(x, q, SelectionConfig()).reason[5] == "low_quality"
+
+
+def test_unjudged_items_are_only_deduplicated() -> None:
+    x, q = _group(5)
+    q[3] = -5.0
+    judged = np.ones(len(x), dtype=bool)
+    judged[3] = False
+    sel = select_group(x, q, SelectionConfig(), judged=judged)
+    assert sel.keep[3]
+    with pytest.raises(ValueError, match="judged"):
+        select_group(x, q, SelectionConfig(), judged=judged[:-1])
 
 
 def test_every_cluster_keeps_its_representative() -> None:

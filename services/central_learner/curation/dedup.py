@@ -143,6 +143,9 @@ class SelectionConfig:
     cluster's median and the group's median."""
     rare_cluster_size: int = 2
     """Clusters with at most this many members are rare scenes: never removed for quality."""
+    min_spread: float = 0.1
+    """Floor of the group's quality spread (quality units: mean signed z over the metrics), so that a
+    group of near-identical scores does not condemn an episode for a hair's difference."""
     diversity_z: float = 2.0
     """A kept item whose nearest kept neighbour is this many robust z below the group's typical
     nearest-neighbour similarity adds a diverse strategy: never removed for quality."""
@@ -177,11 +180,15 @@ def _nearest_kept_similarity(u: F64, keep: NDArray[np.bool_]) -> F64:
     return out
 
 
-def select_group(embeddings: ArrayLike, quality: ArrayLike, config: SelectionConfig) -> Selection:
+def select_group(
+    embeddings: ArrayLike, quality: ArrayLike, config: SelectionConfig, judged: ArrayLike | None = None
+) -> Selection:
     """SemDeDup plus quality-relative removal over one compatible group.
 
-    ``embeddings`` (N, D) episode embeddings; ``quality`` (N,) scores where higher is better, on any
-    scale (only ranks within a cluster and the group's robust spread matter).
+    ``embeddings`` (N, D) episode embeddings; ``quality`` (N,) scores where higher is better (the
+    group's spread is floored at ``min_spread``, otherwise only ranks and robust spreads matter).
+    ``judged`` (N,) bool marks the items whose quality may remove them and that set the group's
+    quality statistics (default all); the others are only deduplicated.
     """
     u = normalize_rows(embeddings)
     q = np.asarray(quality, dtype=np.float64)
@@ -190,6 +197,9 @@ def select_group(embeddings: ArrayLike, quality: ArrayLike, config: SelectionCon
         raise ValueError(f"quality must be ({n},), got {q.shape}")
     if not np.all(np.isfinite(q)):
         raise ValueError("quality scores contain NaN or inf")
+    judge = np.ones(n, dtype=bool) if judged is None else np.asarray(judged, dtype=bool)
+    if judge.shape != (n,):
+        raise ValueError(f"judged must be ({n},), got {judge.shape}")
     k = int(np.ceil(n / config.episodes_per_cluster))
     clusters = spherical_kmeans(u, k, seed=config.seed).labels
     dd = semdedup(u, clusters, config.epsilon, priority=q)
@@ -197,8 +207,9 @@ def select_group(embeddings: ArrayLike, quality: ArrayLike, config: SelectionCon
     reason = np.where(keep, "", "near_duplicate").astype("<U16")
     protected = np.full(n, "", dtype="<U16")
 
-    group_median = float(np.median(q))
-    spread = max(float(np.median(np.abs(q - group_median))) * 1.4826, 1e-12)
+    qj = q[judge] if judge.any() else q
+    group_median = float(np.median(qj))
+    spread = max(float(np.median(np.abs(qj - group_median))) * 1.4826, config.min_spread)
     nn_sim = _nearest_kept_similarity(u, keep)
     kept_idx = np.nonzero(keep)[0]
     diverse = np.zeros(n, dtype=bool)
@@ -212,7 +223,9 @@ def select_group(embeddings: ArrayLike, quality: ArrayLike, config: SelectionCon
         rare = (clusters == c).sum() <= config.rare_cluster_size
         # Below the cluster's own median and the group's: a small cluster's noisy median alone
         # would otherwise condemn ordinary episodes.
-        floor = min(float(np.median(q[members])), group_median) - config.quality_margin * spread
+        peers = members[judge[members]]
+        cluster_median = float(np.median(q[peers])) if len(peers) else group_median
+        floor = min(cluster_median, group_median) - config.quality_margin * spread
         for i in members:
             if i == best:
                 continue
@@ -220,7 +233,7 @@ def select_group(embeddings: ArrayLike, quality: ArrayLike, config: SelectionCon
                 protected[i] = "rare_scene"
             elif diverse[i]:
                 protected[i] = "diverse_strategy"
-            elif q[i] < floor:
+            elif judge[i] and q[i] < floor:
                 keep[i] = False
                 reason[i] = "low_quality"
     return Selection(

@@ -135,7 +135,10 @@ def curate(
         groups.setdefault(digests[i].group, []).append(i)
     for members in groups.values():
         scores = group_scores([features[i] for i in members])
-        sel = select_group(np.stack([embeddings[digests[i].episode_id] for i in members]), scores, config.selection)
+        emb = np.stack([embeddings[digests[i].episode_id] for i in members])
+        # Only episodes with a trajectory to judge are judged; implicit-only clips are deduplicated.
+        judged = np.array([len(features[i]) > 1 for i in members])
+        sel = select_group(emb, scores, config.selection, judged=judged)
         for j, i in enumerate(members):
             dup = int(sel.duplicate_of[j])
             outcomes[i] = GroupOutcome(
