@@ -81,6 +81,7 @@ router = APIRouter()
 operator_router = APIRouter(prefix="/operator", tags=["operator"], dependencies=[Depends(_bearer)])
 
 _REFUSALS: dict[int | str, dict[str, Any]] = {
+    400: {"description": "the body is not readable JSON"},
     401: {"description": "no or wrong bearer token"},
     404: {"description": "unknown environment or episode"},
     409: {"description": "conflicts with the environment's state (takeover)"},
@@ -171,7 +172,12 @@ def status(runtime: RuntimeDep) -> dict[str, Any]:
     }
 
 
-@router.get("/audit", summary="The audit log (operator commands) and learner events; needs the token")
+@router.get(
+    "/audit",
+    summary="The audit log (operator commands) and learner events; needs the token",
+    dependencies=[Depends(_bearer)],
+    responses={401: _REFUSALS[401]},
+)
 def audit(runtime: RuntimeDep, limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> dict[str, list[dict[str, str]]]:
     log = runtime.audit
     assert log is not None

@@ -135,7 +135,7 @@ class EdgeServer:
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, name="edge-uvicorn", daemon=True)
         self.http = httpx.Client(base_url=self.url, timeout=30.0)
-        self.auth = {"authorization": f"Bearer {TOKEN}"}
+        self.auth = {"Authorization": f"Bearer {TOKEN}"}
 
     def start(self) -> EdgeServer:
         self._thread.start()
