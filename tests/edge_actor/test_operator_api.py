@@ -18,7 +18,7 @@ from shared.schemas.forwarding import STREAM, parse_entry
 from shared.schemas.operator import OperatorCommand
 from shared.schemas.transition import EpisodeSummary, Transition
 from shared.settings import RedisSettings
-from shared.transport import publish
+from shared.transport import publish, watch_presence
 
 if TYPE_CHECKING:
     from conftest import EdgeServer
@@ -144,3 +144,14 @@ def test_a_label_turns_a_failed_episode_into_a_forwarded_success(
     assert entry.labelled and entry.success and entry.mcap == b"recording of ep-9"
     (record,) = edge.http.get("/episodes").json()
     assert record["label"] is True and record["forwarded"]
+
+
+def test_the_edge_is_seen_alive_and_gone_through_its_liveliness_token(
+    make_edge: Callable[..., EdgeServer], zenoh_client: Callable[[], zenoh.Session], until: Callable[..., Any]
+) -> None:
+    seen: list[tuple[str, str, bool]] = []
+    watch_presence(zenoh_client(), lambda role, node, alive: seen.append((role, node, alive)))
+    edge = make_edge()
+    until(lambda: ("edge_actor", EDGE, True) in seen, what="edge alive")
+    edge.stop()
+    until(lambda: ("edge_actor", EDGE, False) in seen, what="edge gone")
