@@ -1,0 +1,137 @@
+"""One VLWA update of the outer loop: the stage-3 objective on a drawn `TrainingSet`, data-parallel.
+
+`VLWAPolicy.loss` is the stage-2/3 objective (flow matching + FAST + VQA, each on the samples that
+carry it; the LAC-WM stays frozen). Each rank builds the samples of its shard of the set, precomputes
+the frozen world-model features once, and runs `steps` AdamW steps on `batch_size / world_size` samples
+per step. Under DistributedDataParallel the gradients are averaged across ranks before every step, so
+every rank applies the same update to the same weights (rank 0's, broadcast when DDP wraps the model).
+
+This is the central learner's own update; the stage-3 trainer (`services.central_learner.train`) can
+replace it through `OuterLoop(finetune=...)`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from services.central_learner.dataset import SampleRef
+from services.central_learner.settings import FinetuneConfig
+from shared.embodiments import get_embodiment
+from shared.recording import Episode, read_episode
+from shared.vlwa import PolicyBatch, TrainSample, VLWAPolicy
+from shared.vlwa.observation import Observation, observation_arrays
+
+
+def train_sample(policy: VLWAPolicy, ep: Episode, t: int) -> TrainSample:
+    """The action-chunk sample at step `t`: views, instruction and state at t, the next H actions as the
+    target (the last action repeated past the end, and masked there)."""
+    if not 0 <= t < ep.num_steps:
+        raise ValueError(f"{ep.path}: step {t} outside [0, {ep.num_steps})")
+    emb = get_embodiment(ep.meta.embodiment)
+    H = policy.config.expert.horizon
+    idx = np.minimum(np.arange(t, t + H), ep.num_steps - 1)
+    action, mask = policy.action_space.chunk(
+        emb, ep.action[idx], ep.state[t], ep.cam_world["head"][t], ep.action_cam_world[idx]
+    )
+    mask = mask.copy()
+    mask[np.arange(t, t + H) >= ep.num_steps] = 0.0
+    views = {v: ep.images[v][t] for v in emb.views}
+    image, present = observation_arrays(views, policy.config.vlm.vision.image_size)
+    return TrainSample(image, present, ep.language, emb.name, ep.state[t], action, mask)
+
+
+def build_samples(policy: VLWAPolicy, refs: Sequence[SampleRef]) -> list[TrainSample]:
+    """Samples for `refs`, reading each episode file once."""
+    episodes: dict[str, Episode] = {}
+    out = []
+    for ref in refs:
+        if ref.path not in episodes:
+            episodes[ref.path] = read_episode(Path(ref.path), images=True, depth=False)
+        out.append(train_sample(policy, episodes[ref.path], ref.step))
+    return out
+
+
+class _Objective(nn.Module):
+    """The loss as a module's forward, so DDP's gradient hooks see every parameter it touches."""
+
+    def __init__(self, policy: VLWAPolicy) -> None:
+        super().__init__()
+        self.model = policy.model
+        self._policy = policy
+
+    def forward(self, batch: PolicyBatch, generator: torch.Generator) -> Tensor:
+        return self._policy.loss(batch, generator)[0]
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    losses: list[float]
+    """this rank's loss at every step"""
+    digest: str
+    """sha256 of the trainable weights after the update (equal on every rank)"""
+
+
+def weights_digest(policy: VLWAPolicy) -> str:
+    h = hashlib.sha256()
+    for name, tensor in sorted(policy.model.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def run_update(
+    policy: VLWAPolicy,
+    refs: Sequence[SampleRef],
+    config: FinetuneConfig,
+    *,
+    rank: int = 0,
+    world_size: int = 1,
+    device: torch.device | None = None,
+) -> UpdateResult:
+    """Train `policy` in place on this rank's shard of `refs` (DDP when `world_size` > 1)."""
+    if not refs:
+        raise ValueError("update: an empty training set")
+    shard = list(refs[rank::world_size]) or list(refs[:1])
+    device = device or torch.device("cpu")
+    batch = policy.precompute_wm_features(policy.prepare(build_samples(policy, shard)))
+    objective: nn.Module = _Objective(policy).to(device)
+    if world_size > 1:
+        objective = nn.parallel.DistributedDataParallel(
+            objective,
+            device_ids=None if device.type == "cpu" else [device],
+            find_unused_parameters=True,  # heads without samples this step (FAST, VQA) get no gradient
+        )
+    params = policy.trainable_parameters()
+    optimiser = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    per_rank = max(1, config.batch_size // world_size)
+    rng = np.random.default_rng(config.seed + 7919 * rank)
+    generator = torch.Generator().manual_seed(config.seed + rank)
+    losses = []
+    policy.model.train()
+    for _ in range(config.steps):
+        idx = torch.from_numpy(rng.integers(len(batch), size=per_rank))
+        loss = objective(_to(batch[idx], device), generator)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    policy.model.eval()
+    return UpdateResult(losses, weights_digest(policy))
+
+
+def _to(batch: PolicyBatch, device: torch.device) -> PolicyBatch:
+    if device.type == "cpu":
+        return batch
+    moved = {f.name: getattr(batch, f.name) for f in dataclasses.fields(batch)}
+    obs = batch.obs
+    moved["obs"] = Observation(*(getattr(obs, f.name).to(device) for f in dataclasses.fields(obs)))
+    return PolicyBatch(**{k: v.to(device) if isinstance(v, Tensor) else v for k, v in moved.items()})
