@@ -41,7 +41,7 @@ class Runtime:
         self._key = secret.get_secret_value().encode()
         self.metrics = Metrics()
         self.slot = ModelSlot()
-        self.intake = WeightIntake(self.slot, self.metrics, settings.work_dir)
+        self.intake = WeightIntake(self.slot, self.metrics, settings.work_dir, settings.loader_nice)
         self.batcher: Batcher[Job, Outcome] = Batcher(
             self._run_batch,
             max_batch=settings.max_batch,

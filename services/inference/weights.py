@@ -10,6 +10,7 @@ and logs it, and `on_failure` counts it in this app's metrics too.
 from __future__ import annotations
 
 import logging
+import os
 import tempfile
 import threading
 import time
@@ -68,8 +69,9 @@ def startup_policy(checkpoint: Path | None, seed: int) -> Served:
 class WeightIntake:
     """The follower callbacks of one app: VLWA versions and residual adapters into `slot`."""
 
-    def __init__(self, slot: ModelSlot, metrics: Metrics, work_dir: Path | None = None) -> None:
+    def __init__(self, slot: ModelSlot, metrics: Metrics, work_dir: Path | None = None, loader_nice: int = 0) -> None:
         self.slot = slot
+        self.loader_nice = loader_nice
         self.metrics = metrics
         self.work_dir = work_dir
         self.failures: list[str] = []
@@ -79,6 +81,10 @@ class WeightIntake:
         self._closed = False
 
     def load_vlwa(self, manifest: WeightManifest, blob: bytes) -> None:
+        if self.loader_nice:
+            # Serving keeps the cores while a standby loads (Linux niceness is per thread; this one only
+            # fetches and loads weights).
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.loader_nice)
         t0 = time.perf_counter()
         if self.work_dir is not None:
             self.work_dir.mkdir(parents=True, exist_ok=True)
