@@ -14,6 +14,7 @@ from playwright.sync_api import Page, expect, sync_playwright
 from shared import keys
 from shared.schemas.heartbeat import Heartbeat
 from shared.transport import Presence, publish
+from tests.central_learner.conftest import wait_until
 
 CHROMIUM = Path("/usr/bin/chromium")
 
@@ -42,14 +43,14 @@ def _beat(session: zenoh.Session, role: str, node: str, version: int | None, **s
 
 def test_the_page_shows_nodes_and_the_current_version_and_follows_a_publish_live(
     page: Page, central: Callable[..., Any], base_policy: Path, policy_blob: Callable[[int], bytes],
-    zenoh_client: Callable[[], zenoh.Session], until: Callable[..., Any],
+    zenoh_client: Callable[[], zenoh.Session],
 ) -> None:  # fmt: skip
     svc = central(TANDEM_CENTRAL_INITIAL_CHECKPOINT=str(base_policy)).start()
     session = zenoh_client()
     presence = [Presence(session, "inference", "inf-0"), Presence(session, "edge_actor", "edge-0")]
     _beat(session, "inference", "inf-0", 1, requests=3.0)
     _beat(session, "edge_actor", "edge-0", 1, success_rate=0.5, intervention_rate=0.25, episodes=4.0)
-    until(lambda: len(svc.state()["nodes"]["nodes"]) == 3, what="central, inference and edge seen")
+    wait_until(lambda: len(svc.state()["nodes"]["nodes"]) == 3, what="central, inference and edge seen")
 
     page.goto(svc.url)
     expect(page.locator("#current-version")).to_have_text("v1")

@@ -43,4 +43,5 @@ def test_two_ranks_end_with_identical_weights_and_one_version_is_published(
     assert weights_digest(VLWAPolicy.load(tmp_path / "published")) == ranks[0].digest
     job = world.work / "checkpoints" / "candidate-1.job"
     assert sorted(p.name for p in job.glob("rank-*.json")) == ["rank-0.json", "rank-1.json"]
-    print(f"two-rank round: {seconds:.1f} s (update {report.seconds['finetune']:.1f} s, ranks {ranks[0].seconds:.1f} s)")
+    update_s = report.seconds["finetune"]
+    print(f"two-rank round: {seconds:.1f} s (torchrun job {update_s:.1f} s, in the ranks {ranks[0].seconds:.1f} s)")
