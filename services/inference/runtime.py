@@ -9,6 +9,7 @@ and, if there is one, it is loaded before anything is served; only without one (
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import threading
 import time
@@ -46,11 +47,12 @@ class Runtime:
             self._run_batch,
             max_batch=settings.max_batch,
             max_wait_s=settings.max_wait_ms / 1000,
+            workers=settings.policy_workers,
             on_batch=self._observe_batch,
         )
         self.decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="decode")
         self.requests = 0
-        self.batches = 0
+        self._batch_ids = itertools.count(1)
         self.started_at = time.time()
         self.session: zenoh.Session | None = None
         self.followers: dict[str, WeightFollower] = {}
@@ -127,8 +129,7 @@ class Runtime:
         served = self.slot.served
         if served is None:  # cannot happen: requests are refused with 503 until a model serves
             return [RuntimeError("no model")] * len(jobs)
-        self.batches += 1  # only the policy thread counts
-        return run_batch(served, self.slot.adapters, jobs, self.batches)
+        return run_batch(served, self.slot.adapters, jobs, next(self._batch_ids))
 
     def _observe_batch(self, size: int, seconds: float) -> None:
         self.metrics.batch_size.observe(size)

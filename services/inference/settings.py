@@ -31,6 +31,9 @@ class InferenceSettings(BaseSettings):
         DEFAULT_MAX_PIXELS, ge=1, description="images claiming more pixels are refused before decoding"
     )
     decode_threads: int = Field(2, ge=1, le=64, description="threads that decode PNG/JPEG images")
+    policy_workers: int = Field(
+        2, ge=1, le=64, description="batches run at once, each on its own thread (with torch-threads 1: one core each)"
+    )
     torch_threads: int | None = Field(
         1,
         ge=1,
