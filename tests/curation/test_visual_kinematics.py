@@ -40,6 +40,16 @@ def test_black_noise_and_blur_stand_out() -> None:
     assert np.flatnonzero(vis.blurred_frames(s, ref_sharp, 0.15, black)).tolist() == [7]
 
 
+def test_a_good_frame_between_black_ones_is_not_corrupted() -> None:
+    frames = _scene()
+    frames[4] = 0
+    frames[6] = 0
+    s = vis.frame_stats(frames)
+    black = vis.black_frames(s, level=12.0)
+    assert s.novelty[5] > 40.0  # it does stand out from its (black) neighbours
+    assert not vis.corrupted_frames(s, float(np.median(s.roughness)), 20.0, 40.0, black).any()
+
+
 def test_frame_stats_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="uint8"):
         vis.frame_stats(np.zeros((3, 8, 8, 3), np.float32))

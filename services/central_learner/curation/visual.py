@@ -81,7 +81,12 @@ def corrupted_frames(
     motion of their neighbours (novelty above ``novelty_level``, mean absolute 0..255)."""
     rough = stats.roughness > roughness_ratio * max(reference_roughness, 1.0)
     glitch = np.nan_to_num(stats.novelty, nan=0.0) > novelty_level
-    return (rough | glitch) & ~black
+    # Novelty compares a frame with its neighbours; a black neighbour is no yardstick (a good frame
+    # between two black ones would look like a glitch).
+    black_next = np.zeros_like(black)
+    black_next[1:] |= black[:-1]
+    black_next[:-1] |= black[1:]
+    return (rough | (glitch & ~black_next)) & ~black
 
 
 def runs(mask: B, min_length: int) -> B:
