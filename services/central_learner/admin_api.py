@@ -53,7 +53,18 @@ class Versions(BaseModel):
     rejections: dict[int, Rejection]
 
 
-router = APIRouter(prefix="/admin/weights", tags=["weights"], dependencies=[Depends(require_admin)])
+AUTH_RESPONSES: dict[int | str, dict[str, str]] = {
+    401: {"description": "no or a wrong bearer token (nothing changes)"},
+    503: {"description": "admin API disabled: TANDEM_ADMIN_TOKEN is not set"},
+}
+_REFUSED: dict[int | str, dict[str, str]] = {
+    404: {"description": "no such version"},
+    409: {"description": "the registry refuses the change (status, order) or the blob is not servable"},
+}
+
+router = APIRouter(
+    prefix="/admin/weights", tags=["weights"], dependencies=[Depends(require_admin)], responses=AUTH_RESPONSES
+)
 
 
 @contextmanager
@@ -78,6 +89,7 @@ def list_versions(publisher: PublisherDep) -> Versions:
 @router.post(
     "/candidates",
     status_code=status.HTTP_201_CREATED,
+    responses={413: {"description": "blob over max_upload_bytes"}, 422: {"description": "an empty blob"}},
     openapi_extra={"requestBody": {"content": {"application/octet-stream": {"schema": {"type": "string"}}}}},
 )
 async def upload_candidate(
@@ -104,14 +116,14 @@ async def upload_candidate(
 Version = Annotated[int, Path(ge=1)]
 
 
-@router.post("/{version}/publish")
+@router.post("/{version}/publish", responses=_REFUSED)
 def publish_version(version: Version, publisher: PublisherDep) -> CurrentPointer:
     with _http_errors():
         publisher.publish(version)
     return _current(publisher)
 
 
-@router.post("/{version}/reject")
+@router.post("/{version}/reject", responses=_REFUSED)
 def reject_version(
     version: Version, publisher: PublisherDep, reason: Annotated[str, Query(min_length=1, max_length=2000)]
 ) -> WeightManifest:
@@ -119,7 +131,7 @@ def reject_version(
         return publisher.reject(version, reason)
 
 
-@router.post("/{version}/rollback")
+@router.post("/{version}/rollback", responses=_REFUSED)
 def rollback(version: Version, publisher: PublisherDep) -> CurrentPointer:
     """Make an older (superseded) version current again, announced with a new, higher sequence number."""
     with _http_errors():

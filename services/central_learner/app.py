@@ -16,14 +16,14 @@ import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import APIRouter, Depends, FastAPI, Request, status
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel
 
 from services.central_learner import dashboard
-from services.central_learner.admin_api import require_admin
+from services.central_learner.admin_api import AUTH_RESPONSES, require_admin
 from services.central_learner.admin_api import router as weights_router
 from services.central_learner.outer_loop import Evaluate, Finetune, LoopStatus
 from services.central_learner.runtime import CentralRuntime
@@ -41,13 +41,24 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(runtime.close)
 
 
-outer_loop_router = APIRouter(prefix="/admin/outer-loop", tags=["outer loop"], dependencies=[Depends(require_admin)])
+outer_loop_router = APIRouter(
+    prefix="/admin/outer-loop", tags=["outer loop"], dependencies=[Depends(require_admin)], responses=AUTH_RESPONSES
+)
 
 
-@outer_loop_router.post("/round", status_code=status.HTTP_202_ACCEPTED, summary="Run a round now")
+@outer_loop_router.post(
+    "/round",
+    status_code=status.HTTP_202_ACCEPTED,
+    summary="Run a round now",
+    responses={409: {"description": "the outer loop is disabled"}},
+)
 def request_round(request: Request) -> LoopStatus:
     """Starts a fine-tuning round as soon as the current one (if any) ends; the answer is the status now."""
     loop = request.app.state.runtime.outer_loop
+    if loop is None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the central learner is starting")
+    if not loop.config.enabled:
+        raise HTTPException(status.HTTP_409_CONFLICT, "the outer loop is disabled (outer_loop.enabled)")
     loop.request_round()
     return loop.status()
 

@@ -225,12 +225,12 @@ class OuterLoop:
 
     def run_round(self, trigger: Trigger = "requested") -> RoundReport:
         number = self.state.rounds + 1
-        successes, episodes = self._new()
+        records = self.store.records()  # the round uses exactly these (later arrivals count for the next)
+        new = [r for r in records if r.index > self.state.trained_through]
         report = RoundReport(
             round=number, trigger=trigger, outcome="failed", started_at=datetime.now(UTC),
-            new_successes=successes, new_episodes=episodes,
+            new_successes=sum(r.success for r in new), new_episodes=len(new),
         )  # fmt: skip
-        records = self.store.records()
         try:
             self._round(report, records)
         except Exception as exc:
