@@ -133,7 +133,7 @@ def load_demonstrations(
     stride: int,
     *,
     max_episodes: int | None = None,
-    min_version: int | None = None,
+    version: int | None = None,
     phase_of: PhaseOf = recorded_phase,
 ) -> tuple[list[Row], list[str]]:
     """Rows of the complete demonstrations under `directory` and the files skipped (with why)."""
@@ -151,7 +151,7 @@ def load_demonstrations(
             continue
         if cfg.horizon < stride:
             raise ValueError(f"demo_stride {stride} exceeds the residual horizon {cfg.horizon}")
-        labels = labeler.label(ep, decision_steps(ep.num_steps, stride), min_version=min_version)
+        labels = labeler.label(ep, decision_steps(ep.num_steps, stride), version=version)
         rows += demo_rows(ep, labels, cfg, gate, stride=stride, phase_of=phase_of)
         log.info("demonstration %d/%d %s: %d steps", i + 1, len(files), path.name, ep.num_steps)
     for reason in skipped:

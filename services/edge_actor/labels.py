@@ -21,7 +21,7 @@ from shared.recording.reader import Episode
 
 
 class StaleModelError(RuntimeError):
-    """The inference service kept serving an older VLWA than the one asked for."""
+    """The inference service kept serving another VLWA than the one asked for."""
 
 
 @dataclass(frozen=True)
@@ -46,16 +46,17 @@ def label_seed(recording: str, step: int) -> int:
 
 
 class Labeler:
-    """Labels recorded steps with the VLWA the inference service serves (at least `min_version`)."""
+    """Labels recorded steps with the VLWA the inference service serves."""
 
     def __init__(self, client: InferenceClient, client_id: str, *, wait_for_version_s: float = 120.0) -> None:
         self.client = client
         self.client_id = client_id
         self.wait_for_version_s = wait_for_version_s
 
-    def label(self, ep: Episode, steps: Iterable[int], *, min_version: int | None = None) -> dict[int, Label]:
-        """Labels for `steps` of `ep` (read with images); raises `StaleModelError` when the service does
-        not serve `min_version` or newer within `wait_for_version_s`, `InferenceError` when it is down."""
+    def label(self, ep: Episode, steps: Iterable[int], *, version: int | None = None) -> dict[int, Label]:
+        """Labels for `steps` of `ep` (read with images) by VLWA `version` (None: whatever serves); raises
+        `StaleModelError` when the service does not serve exactly `version` within `wait_for_version_s` (a
+        rollback goes back to an older one), `InferenceError` when it is down."""
         emb = get_embodiment(ep.meta.embodiment)
         missing = [v for v in emb.views if v not in ep.images]
         if missing:
@@ -64,10 +65,10 @@ class Labeler:
         for t in sorted(set(steps)):
             if not 0 <= t < ep.num_steps:
                 raise ValueError(f"{ep.path}: step {t} outside [0, {ep.num_steps})")
-            out[t] = self._label_step(ep, t, min_version)
+            out[t] = self._label_step(ep, t, version)
         return out
 
-    def _label_step(self, ep: Episode, t: int, min_version: int | None) -> Label:
+    def _label_step(self, ep: Episode, t: int, version: int | None) -> Label:
         emb = get_embodiment(ep.meta.embodiment)
         deadline = time.monotonic() + self.wait_for_version_s
         delay = 0.1
@@ -83,12 +84,11 @@ class Labeler:
                 return_embedding=True,
                 seed=label_seed(ep.path.name, t),
             )
-            if min_version is None or resp.model_version >= min_version:
+            if version is None or resp.model_version == version:
                 break
             if time.monotonic() + delay > deadline:
                 raise StaleModelError(
-                    f"inference still serves VLWA v{resp.model_version} after {self.wait_for_version_s}s "
-                    f"(waiting for v{min_version})"
+                    f"inference serves VLWA v{resp.model_version}, not v{version}, after {self.wait_for_version_s}s"
                 )
             time.sleep(delay)
             delay = min(delay * 2, 2.0)

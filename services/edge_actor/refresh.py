@@ -114,6 +114,6 @@ class Refresher:
             return None
         known = dict(cached or {})
         wanted = {t for t in steps if 0 <= t < ep.num_steps} - set(known)
-        known |= self.labeler.label(ep, wanted, min_version=version)
+        known |= self.labeler.label(ep, wanted, version=version)
         cache[recording] = known
         return known

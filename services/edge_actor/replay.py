@@ -233,7 +233,6 @@ class ReplayBuffer:
             a = arrays[k]
             if a.shape != (n, *shape):
                 raise ValueError(f"{self.name}: column {k} has shape {a.shape}, expected {(n, *shape)}")
-            self._cols[k][:] = 0
             # Keep the newest rows if the checkpoint holds more than this buffer's capacity.
             self._cols[k][: min(n, self.capacity)] = a[-self.capacity :].astype(dtype)
         for k in TEXT_COLUMNS:
