@@ -218,7 +218,11 @@ def _gap(clip: Clip, ctx: Context, rng: np.random.Generator) -> tuple[Clip, Inje
 
 
 def _spike(clip: Clip, ctx: Context, rng: np.random.Generator) -> tuple[Clip, Injected]:
-    where = _few_steps(rng, len(clip.steps))
+    # Only steps with a measured action can spike (a human clip may have lost the hand at some steps).
+    measured = [t for t, s in enumerate(clip.steps) if np.isfinite(np.asarray(s.action, dtype=np.float64)).any()]
+    if not measured:
+        raise ValueError("action_spike needs at least one step with a measured action")
+    where = sorted(measured[i] for i in _few_steps(rng, len(measured)))
     steps = list(clip.steps)
     dims = []
     for t in where:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -173,3 +174,13 @@ def test_parse_forms_and_errors() -> None:
         CorruptionSpec.parse(["black_frames=0.7", "action_lag=0.6"])
     with pytest.raises(ValueError, match="KIND=RATE"):
         CorruptionSpec.parse(["black_frames=lots"])
+
+
+def test_action_spikes_skip_steps_without_a_measured_action() -> None:
+    """A human clip that lost the hand at most steps still spikes, only where an action was measured."""
+    clean = _clip()
+    lost = [replace(s, action=np.full(14, np.nan)) if t % 5 else s for t, s in enumerate(clean.steps)]
+    clip = replace(clean, steps=tuple(lost))
+    for seed in range(10):
+        _, what = corrupt(clip, "action_spike", CTX, corruption_rng(seed, 0))
+        assert what.steps and all(t % 5 == 0 for t in what.steps)
