@@ -1,10 +1,9 @@
 """Dynamic batching: concurrent requests gathered into one call of a batch function on a worker thread.
 
-One collector task forms a batch whenever a worker thread is free, from what is queued. How long it
-waits for more adapts to the load: it waits (at most `max_wait_s`) only until as many requests are
-queued as the previous batch held, so a lone client never waits, and a steady set of N clients keeps
-landing in batches of about the same size. Batches run on `workers` threads (each batch on one), never on
-the event loop; with a single-threaded policy, two workers keep two cores busy under load.
+One collector task takes what is queued when the worker is free. How long it waits for more adapts to
+the load: it waits (at most `max_wait_s`) only until as many requests are queued as the previous batch
+held, so a lone client never waits, and a steady set of N clients lands in batches of N rather than
+alternating between 1 and N-1. The batch function runs on a single worker thread, never on the event loop.
 """
 
 from __future__ import annotations
@@ -40,34 +39,28 @@ class Batcher(Generic[T, R]):
         *,
         max_batch: int,
         max_wait_s: float,
-        workers: int = 1,
         on_batch: Callable[[int, float], None] | None = None,
     ) -> None:
-        if max_batch < 1 or workers < 1:
-            raise ValueError(f"max_batch and workers must be at least 1, got {max_batch} and {workers}")
+        if max_batch < 1:
+            raise ValueError(f"max_batch must be at least 1, got {max_batch}")
         self.max_batch = max_batch
         self.max_wait_s = max_wait_s
-        self.workers = workers
         self._run = run
         self._on_batch = on_batch
         self._queue: asyncio.Queue[_Pending[T, R]] | None = None
-        self._free: asyncio.Semaphore | None = None
         self._task: asyncio.Task[None] | None = None
-        self._running: set[asyncio.Task[None]] = set()
-        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="policy")
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         self._last_size = 1
 
     def start(self) -> None:
         self._queue = asyncio.Queue()
-        self._free = asyncio.Semaphore(self.workers)
         self._task = asyncio.get_running_loop().create_task(self._collect(), name="batcher")
 
     async def stop(self) -> None:
-        for task in [self._task, *self._running]:
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
         self._executor.shutdown(wait=True, cancel_futures=True)
 
     @property
@@ -82,56 +75,42 @@ class Batcher(Generic[T, R]):
         return await future
 
     async def _collect(self) -> None:
-        assert self._queue is not None and self._free is not None
+        assert self._queue is not None
+        queue = self._queue
+        loop = asyncio.get_running_loop()
         while True:
-            await self._free.acquire()  # a worker is free: form its batch
-            batch = await self._gather(self._queue)
+            batch = [await queue.get()]
+            target = min(self.max_batch, self._last_size)
+            deadline = loop.time() + self.max_wait_s
+            while len(batch) < self.max_batch:
+                if queue.empty() and len(batch) >= target:
+                    break
+                try:
+                    if queue.empty():
+                        batch.append(await asyncio.wait_for(queue.get(), deadline - loop.time()))
+                    else:
+                        batch.append(queue.get_nowait())
+                except TimeoutError:
+                    break
+            # Requests whose clients went away are not worth computing.
+            batch = [p for p in batch if not p.future.done()]
             if not batch:
-                self._free.release()
                 continue
             self._last_size = len(batch)
-            task = asyncio.get_running_loop().create_task(self._dispatch(batch))
-            self._running.add(task)
-            task.add_done_callback(self._running.discard)
-
-    async def _gather(self, queue: asyncio.Queue[_Pending[T, R]]) -> list[_Pending[T, R]]:
-        loop = asyncio.get_running_loop()
-        batch = [await queue.get()]
-        target = min(self.max_batch, self._last_size)
-        deadline = loop.time() + self.max_wait_s
-        while len(batch) < self.max_batch:
-            if queue.empty() and len(batch) >= target:
-                break
+            started = time.perf_counter()
             try:
-                if queue.empty():
-                    batch.append(await asyncio.wait_for(queue.get(), deadline - loop.time()))
+                results = list(await loop.run_in_executor(self._executor, self._run, [p.item for p in batch]))
+                if len(results) != len(batch):
+                    raise RuntimeError(f"batch function returned {len(results)} results for {len(batch)} items")
+            except Exception as exc:
+                log.exception("batch of %d failed", len(batch))
+                results = [exc] * len(batch)
+            if self._on_batch is not None:
+                self._on_batch(len(batch), time.perf_counter() - started)
+            for p, r in zip(batch, results, strict=True):
+                if p.future.done():
+                    continue
+                if isinstance(r, Exception):
+                    p.future.set_exception(r)
                 else:
-                    batch.append(queue.get_nowait())
-            except TimeoutError:
-                break
-        # Requests whose clients went away are not worth computing.
-        return [p for p in batch if not p.future.done()]
-
-    async def _dispatch(self, batch: list[_Pending[T, R]]) -> None:
-        assert self._free is not None
-        started = time.perf_counter()
-        try:
-            results = list(
-                await asyncio.get_running_loop().run_in_executor(self._executor, self._run, [p.item for p in batch])
-            )
-            if len(results) != len(batch):
-                raise RuntimeError(f"batch function returned {len(results)} results for {len(batch)} items")
-        except Exception as exc:
-            log.exception("batch of %d failed", len(batch))
-            results = [exc] * len(batch)
-        finally:
-            self._free.release()
-        if self._on_batch is not None:
-            self._on_batch(len(batch), time.perf_counter() - started)
-        for p, r in zip(batch, results, strict=True):
-            if p.future.done():
-                continue
-            if isinstance(r, Exception):
-                p.future.set_exception(r)
-            else:
-                p.future.set_result((r, started - p.enqueued))
+                    p.future.set_result((r, started - p.enqueued))

@@ -47,10 +47,15 @@ class Runtime:
             self._run_batch,
             max_batch=settings.max_batch,
             max_wait_s=settings.max_wait_ms / 1000,
-            workers=settings.policy_workers,
             on_batch=self._observe_batch,
         )
         self.decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="decode")
+        # Threads for the other parts of a split batch (the batcher's own thread runs the first part).
+        self._parts = (
+            ThreadPoolExecutor(settings.policy_threads - 1, thread_name_prefix="policy-part")
+            if settings.policy_threads > 1
+            else None
+        )
         self.requests = 0
         self._batch_ids = itertools.count(1)
         self.started_at = time.time()
@@ -86,6 +91,8 @@ class Runtime:
             self._heartbeats.close()
         await self.batcher.stop()
         self.decode_pool.shutdown(wait=False, cancel_futures=True)
+        if self._parts is not None:
+            self._parts.shutdown(wait=False, cancel_futures=True)
         if self.session is not None:
             self.session.close()
 
@@ -129,7 +136,9 @@ class Runtime:
         served = self.slot.served
         if served is None:  # cannot happen: requests are refused with 503 until a model serves
             return [RuntimeError("no model")] * len(jobs)
-        return run_batch(served, self.slot.adapters, jobs, next(self._batch_ids))
+        batch_id = next(self._batch_ids)
+        parts = self.settings.policy_threads
+        return run_batch(served, self.slot.adapters, jobs, batch_id=batch_id, parts=parts, pool=self._parts)
 
     def _observe_batch(self, size: int, seconds: float) -> None:
         self.metrics.batch_size.observe(size)

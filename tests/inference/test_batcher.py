@@ -87,25 +87,6 @@ def test_a_failing_batch_fails_its_requests_and_the_batcher_keeps_going() -> Non
     assert isinstance(failed[0], RuntimeError) and later[0] == 60  # type: ignore[index]
 
 
-def test_two_workers_run_two_batches_at_once() -> None:
-    both = threading.Barrier(2, timeout=10)
-
-    def run(items: Sequence[int]) -> list[int]:
-        both.wait()  # returns only if the other batch is running at the same time
-        return list(items)
-
-    async def scenario() -> list[object]:
-        batcher = Batcher(run, max_batch=1, max_wait_s=0.0, workers=2)
-        batcher.start()
-        out = await asyncio.gather(batcher.submit(1), batcher.submit(2))
-        await batcher.stop()
-        return out
-
-    assert [r for r, _ in asyncio.run(scenario())] == [1, 2]
-
-
-def test_max_batch_and_workers_must_be_positive() -> None:
+def test_max_batch_must_be_positive() -> None:
     with pytest.raises(ValueError, match="max_batch"):
         Batcher(Recorder(), max_batch=0, max_wait_s=0.0)
-    with pytest.raises(ValueError, match="workers"):
-        Batcher(Recorder(), max_batch=4, max_wait_s=0.0, workers=0)
