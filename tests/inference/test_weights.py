@@ -228,3 +228,27 @@ def test_a_checkpoint_serves_at_start_until_a_version_is_announced(
     assert r.model_version == 5
     publisher.publish_blob(policy_blob(1))
     wait_until(lambda: server.version()["source"] == "announced", what="the announced version replaced it")
+
+
+def test_garbage_on_the_weight_keys_is_dropped_and_counted(
+    server: LiveServer,
+    publisher: WeightPublisher,
+    policy_blob: Callable[[int], bytes],
+    zenoh_client: Callable[[], zenoh.Session],
+) -> None:
+    rogue = zenoh_client()
+
+    def dropped() -> float:
+        return sum(
+            float(line.rsplit(" ", 1)[1])
+            for line in server.http.get("/metrics").text.splitlines()
+            if line.startswith("tandem_messages_total") and "inference-test-0" in line and "dropped_" in line
+        )
+
+    before = dropped()
+    rogue.put(keys.WEIGHTS_ANNOUNCE, b"\x00random bytes\xff")
+    rogue.put(keys.adapter("edge-9"), codec.packb({"not": "an announcement"}))
+    rogue.put(keys.WEIGHTS_ANNOUNCE, b"\xc1" * (1 << 20))
+    wait_until(lambda: dropped() >= before + 3, what="three payloads dropped")
+    publisher.publish_blob(policy_blob(1))  # the followers still follow
+    wait_until(lambda: served_version(server) == 1)
