@@ -1,6 +1,8 @@
-"""Weight sync on loopback: publish VLWA-sized blobs to three node processes and time it.
+"""Weight sync on loopback: publish VLWA-sized blobs to three node processes and time it; then the outer loop
+at a high sync frequency.
 
-    python benchmarks/weight_sync.py [--sizes-mb 1 20 100] [--repeats 3] [--nodes 3]
+    python benchmarks/weight_sync.py [--sizes-mb 1 20 100] [--repeats 3] [--nodes 3] [--checkpoint DIR]
+    python benchmarks/weight_sync.py --skip-transfer --episodes 12 --sync-every 2     # outer-loop half only
 
 A Zenoh router and a redis-server run as their own processes; the publisher (`WeightPublisher`) runs here;
 each node is `python -m shared.testing.weight_node` with its own Zenoh session, doing what a node does with
@@ -11,9 +13,9 @@ the floors measured in the same run: copying the blob once per node in memory, a
 node must hash what it received). Storing the blob (write, fsync, rename) happens before `publish()` and is
 timed separately. Target: <= 0.5 s for 20 MB to three nodes.
 
-TODO(issue 9, outer loop): the second half of this benchmark, running the outer loop at a high sync
-frequency (every few updates) and reporting the edge's success rate before and after each sync, comes with
-the outer loop; nothing here measures it yet.
+The second half (`sync_stability.py`, skipped with ``--skip-outer-loop``) runs the whole stack as processes
+with the outer loop fine-tuning and publishing every few successful episodes, and reports the edge's
+success rate per VLWA version (between syncs): whether it collapses after syncs, as the paper saw.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import sync_stability
 from tqdm import tqdm
 
 from services.central_learner.publisher import WeightPublisher
@@ -81,8 +84,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nodes", type=int, default=3)
     parser.add_argument("--chunk-kib", type=int, default=1024, help="chunk size served by the queryable")
     parser.add_argument("--window", type=int, default=8, help="chunk requests in flight per node")
+    parser.add_argument("--skip-transfer", action="store_true", help="only the outer-loop half")
+    parser.add_argument("--skip-outer-loop", action="store_true", help="only the transfer half")
+    sync_stability.add_arguments(parser)
     args = parser.parse_args(argv)
+    if not args.skip_transfer:
+        transfer(args)
+    if not args.skip_outer_loop:
+        with tempfile.TemporaryDirectory(prefix="tandem-sync-stability-") as tmp:
+            sync_stability.run(args, Path(tmp))
 
+
+def transfer(args: argparse.Namespace) -> None:
+    """Publish-to-all-loaded latency and bytes served, per model size, next to the floors."""
     with tempfile.TemporaryDirectory(prefix="tandem-weight-sync-") as tmp_str:
         tmp = Path(tmp_str)
         port = free_port()

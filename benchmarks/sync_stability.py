@@ -1,0 +1,296 @@
+"""The second half of benchmarks/weight_sync.py: the outer loop at a high sync frequency, on real processes.
+
+redis-server, the Zenoh router, ``python -m services.central_learner`` (outer loop: a round every
+`--sync-every` new successful episodes, publish within `--margin`), ``python -m services.inference``
+(no start-up checkpoint: it serves what the central learner announces), ``python -m services.edge_actor``
+and a ``python -m services.sim_env`` rollout worker with the simulated operator. The worker's episode
+summaries name the VLWA version that acted, so the success rate is measured per version, i.e. between
+syncs. The paper saw frequent syncs destabilise training; here a collapse is a version whose success
+rate is significantly below the previous version's (Wilson 95% intervals that do not overlap).
+
+Both the overall success rate (operator takeovers included, what the edge reports) and the autonomous
+one (episodes without an intervention) are reported, per version, with each version's sync latency to
+the nodes (from the central learner's timeline). Writes ``sync_stability.json`` and ``.png`` to `--out`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+from tqdm import tqdm
+
+from shared import keys
+from shared.schemas.transition import EpisodeSummary
+from shared.settings import ZenohSettings
+from shared.testing.ports import free_port
+from shared.testing.processes import ServiceProcess
+from shared.testing.redis_server import RedisServer
+from shared.testing.stack import start_router
+from shared.transport import Subscription, open_session
+
+EDGE, WORKER = "edge-0", "sim-0"
+KEY = "sync-stability-benchmark-key"
+ADMIN = "sync-stability-benchmark-admin"
+OPERATOR = "sync-stability-benchmark-operator"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("outer loop at high sync frequency")
+    g.add_argument("--checkpoint", type=Path, help="trained VLWA directory published as v1 (default: random init)")
+    g.add_argument("--episodes", type=int, default=40, help="rollout episodes in all")
+    g.add_argument("--sync-every", type=int, default=3, help="a fine-tuning round every N new successes")
+    g.add_argument(
+        "--sync-every-minutes", type=float, default=None, help="... or every T minutes with new episodes (e.g. an "
+        "untrained policy, whose only forwarded episodes are interventions)",
+    )  # fmt: skip
+    g.add_argument("--margin", type=float, default=0.1, help="publish if not worse than the current by more")
+    g.add_argument("--finetune-steps", type=int, default=10)
+    g.add_argument("--finetune-samples", type=int, default=64)
+    g.add_argument("--nproc", type=int, default=1, help="DDP ranks of each update")
+    g.add_argument("--eval-seeds", type=int, default=2, help="held-out simulation seeds per evaluation")
+    g.add_argument("--envs", type=int, default=2, help="environments of the rollout worker")
+    g.add_argument("--task", default="cube_in_bin")
+    g.add_argument("--split", default="seen")
+    g.add_argument("--demos", type=int, default=6, help="post-training demonstrations for the mix")
+    g.add_argument("--out", type=Path, default=Path("runs/weight_sync"))
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+class Summaries:
+    """The worker's episode summaries to the edge (this process listens too)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self._session = open_session(ZenohSettings(mode="client", connect=[endpoint]))
+        self._lock = threading.Lock()
+        self.items: list[EpisodeSummary] = []
+        self._sub = Subscription(self._session, keys.episodes_of_edge(EDGE), EpisodeSummary, self._on)
+
+    def _on(self, s: EpisodeSummary, key: str) -> None:
+        with self._lock:
+            self.items.append(s)
+
+    def complete(self) -> list[EpisodeSummary]:
+        with self._lock:
+            return [s for s in self.items if s.complete]
+
+    def close(self) -> None:
+        self._sub.close()
+        self._session.close()
+
+
+def _ok(url: str) -> bool:
+    try:
+        return httpx.get(url, timeout=2.0).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
+def _wait(cond: Callable[[], Any], timeout_s: float, what: str, procs: list[ServiceProcess]) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        for p in procs:
+            if not p.alive():
+                raise RuntimeError(f"{p.module} exited while waiting for {what}:\n{p.log_tail()}")
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what} not met after {timeout_s}s")
+        time.sleep(0.2)
+
+
+def _starter(args: argparse.Namespace, tmp: Path) -> Path:
+    if args.checkpoint is not None:
+        return args.checkpoint.resolve()
+    from shared.vlwa import VLWAPolicy
+
+    path = tmp / "random-init"
+    VLWAPolicy.random_init(seed=0, version="random-init").save(path)
+    return path
+
+
+def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """Run the whole stack for `args.episodes` episodes; returns (and writes) the report."""
+    out = args.out.resolve()
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    demos = tmp / "demos"
+    subprocess.run(
+        [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", args.task, "--split",
+         "seen", "--episodes", str(args.demos), "--out", str(demos), "--seed", "11"],
+        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    redis_server = RedisServer(tmp / "redis").start()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start_router(endpoint, logs)
+    common = {"TANDEM_ZENOH_CONNECT": json.dumps([endpoint]), "TANDEM_MANIFEST_KEY": KEY, "OMP_NUM_THREADS": "1"}
+    c_port, inf_port, edge_port = free_port(), free_port(), free_port()
+    c_url, inf_url, edge_url = (f"http://127.0.0.1:{p}" for p in (c_port, inf_port, edge_port))
+    rollouts = tmp / "rollouts"
+    central_env = {
+        **common, "TANDEM_REDIS_URL": redis_server.url, "TANDEM_ADMIN_TOKEN": ADMIN,
+        "TANDEM_CENTRAL_PORT": str(c_port), "TANDEM_CENTRAL_DATA_DIR": str(tmp / "central"),
+        "TANDEM_CENTRAL_INITIAL_CHECKPOINT": str(_starter(args, tmp)), "TANDEM_CENTRAL_POST_TRAINING_DIR": str(demos),
+        "TANDEM_CENTRAL_HEARTBEAT_INTERVAL_S": "0.5",
+        "TANDEM_CENTRAL_OUTER_LOOP": json.dumps(
+            {"every_successes": args.sync_every, "every_minutes": args.sync_every_minutes, "margin": args.margin,
+             "check_interval_s": 0.5}
+        ),
+        "TANDEM_CENTRAL_FINETUNE": json.dumps(
+            {"samples": args.finetune_samples, "steps": args.finetune_steps, "batch_size": 8, "nproc": args.nproc}
+        ),
+        "TANDEM_CENTRAL_EVALUATION": json.dumps(
+            {"task": args.task, "split": args.split, "seeds": [100_000 + i for i in range(args.eval_seeds)]}
+        ),
+    }  # fmt: skip
+    procs: list[ServiceProcess] = []
+    summaries: Summaries | None = None
+    try:
+        central = ServiceProcess("services.central_learner", env=central_env, log_path=logs / "central.log").start()
+        procs.append(central)
+        _wait(lambda: _ok(f"{c_url}/readyz"), 300, "central learner ready", procs)
+        inference = ServiceProcess(
+            "services.inference", ["--port", str(inf_port), "--startup-wait-s", "60", "--heartbeat-interval-s", "0.5"],
+            env=common, log_path=logs / "inference.log",
+        ).start()  # fmt: skip
+        procs.append(inference)
+        edge_env = {
+            **common, "TANDEM_REDIS_URL": redis_server.url, "TANDEM_OPERATOR_TOKEN": OPERATOR,
+            "TANDEM_EDGE_NODE_ID": EDGE, "TANDEM_EDGE_PORT": str(edge_port), "TANDEM_EDGE_DATA_DIR": str(tmp / "edge"),
+            "TANDEM_EDGE_INFERENCE_URL": inf_url, "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts / WORKER),
+            "TANDEM_EDGE_HEARTBEAT_INTERVAL_S": "0.5",
+        }  # fmt: skip
+        edge = ServiceProcess("services.edge_actor", env=edge_env, log_path=logs / "edge.log").start()
+        procs.append(edge)
+        _wait(lambda: _ok(f"{inf_url}/readyz") and _ok(f"{edge_url}/readyz"), 300, "inference and edge ready", procs)
+        summaries = Summaries(endpoint)
+        per_env = -(-args.episodes // args.envs)
+        worker = ServiceProcess(
+            "services.sim_env",
+            [
+                "--node-id", WORKER, "--edge-id", EDGE, "--inference-url", inf_url, "--data-dir", str(rollouts),
+                "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
+                "--split", args.split, "--heartbeat-interval-s", "0.5", "--operator.enabled", "true",
+                "--operator.api-url", edge_url,
+            ],
+            env={**common, "TANDEM_OPERATOR_TOKEN": OPERATOR}, log_path=logs / "worker.log",
+        ).start()  # fmt: skip
+        procs.append(worker)
+        total = per_env * args.envs
+        bar = tqdm(total=total, desc="rollout episodes", unit="episode")
+        s = summaries
+
+        def done() -> bool:
+            bar.update(len(s.complete()) - bar.n)
+            return len(s.complete()) >= total
+
+        _wait(done, 3 * 3600, f"{total} episodes", [central, inference, edge])
+        bar.close()
+        services = [central, inference, edge]  # the worker exits after its episodes
+        _wait(lambda: httpx.get(f"{c_url}/api/state").json()["outer_loop"]["phase"] == "idle", 1800, "round", services)
+        state = httpx.get(f"{c_url}/api/state", timeout=30).json()
+        report = _report(summaries.complete(), state, args)
+    finally:
+        if summaries is not None:
+            summaries.close()
+        for p in reversed(procs):
+            p.stop()
+        router.stop()
+        redis_server.stop()
+    (out / "sync_stability.json").write_text(json.dumps(report, indent=1))
+    _plot(report, out / "sync_stability.png")
+    _print(report)
+    return report
+
+
+def _report(episodes: list[EpisodeSummary], state: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    timeline = {e["version"]: e for e in reversed(state["nodes"]["timeline"])}  # first announcement per version
+    rows = []
+    for version in sorted({e.model_version for e in episodes}):
+        eps = [e for e in episodes if e.model_version == version]
+        k, auto = sum(e.success for e in eps), [e for e in eps if e.interventions == 0]
+        entry = timeline.get(version)
+        latencies = {} if entry is None else {n: s["latency_s"] for n, s in entry["swaps"].items() if not s["joined"]}
+        rows.append({
+            "version": version, "episodes": len(eps), "successes": k, "success_rate": k / len(eps),
+            "ci95": wilson(k, len(eps)), "autonomous_episodes": len(auto),
+            "autonomous_success_rate": sum(e.success for e in auto) / len(auto) if auto else None,
+            "sync_latency_s": latencies,
+        })  # fmt: skip
+    collapses = [(a["version"], b["version"]) for a, b in itertools.pairwise(rows) if b["ci95"][1] < a["ci95"][0]]
+    fields = ("round", "outcome", "candidate_version", "candidate_scores", "base_scores", "seconds", "reason")
+    return {
+        "episodes": len(episodes),
+        "sync_every": args.sync_every,
+        "margin": args.margin,
+        "checkpoint": str(args.checkpoint) if args.checkpoint else "random-init",
+        "rounds": [{k: r[k] for k in fields} for r in state["outer_loop"]["history"]],
+        "versions": rows,
+        "collapses": collapses,
+        "order": [(e.model_version, e.success) for e in sorted(episodes, key=lambda e: e.ended_at)],
+    }
+
+
+def _print(report: dict[str, Any]) -> None:
+    rounds = report["rounds"]
+    published = sum(r["outcome"] == "published" for r in rounds)
+    print(
+        f"\nouter loop at high sync frequency ({report['checkpoint']}): {report['episodes']} episodes, a round every "
+        f"{report['sync_every']} successes: {len(rounds)} rounds, {published} published"
+    )
+    print(f"{'version':>7} {'episodes':>8} {'success':>8} {'95% CI':>14} {'autonomous':>11} {'sync latency':>20}")
+    for r in report["versions"]:
+        lat = ", ".join(f"{n.split('/')[0]} {s:.2f}s" for n, s in sorted(r["sync_latency_s"].items()))
+        auto = "-" if r["autonomous_success_rate"] is None else f"{r['autonomous_success_rate']:.2f}"
+        print(
+            f"{r['version']:>7} {r['episodes']:>8} {r['success_rate']:>8.2f} "
+            f"{r['ci95'][0]:>6.2f}-{r['ci95'][1]:<6.2f} {auto:>11} {lat}"
+        )
+    for r in rounds:
+        t = sum(r["seconds"].values())
+        print(f"  round {r['round']}: {r['outcome']} v{r['candidate_version']} ({t:.0f} s) {r['reason'][:80]}")
+    verdict = "no collapse" if not report["collapses"] else f"COLLAPSE between versions {report['collapses']}"
+    print(f"success after syncs: {verdict} (a collapse = the next version's 95% CI entirely below the previous one's)")
+
+
+def _plot(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    order = report["order"]
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    window = 5
+    xs = list(range(1, len(order) + 1))
+    rolling = [sum(s for _, s in order[max(0, i - window) : i]) / min(i, window) for i in xs]
+    ax.plot(xs, rolling, label=f"success (rolling {window})")
+    for i in range(1, len(order)):
+        if order[i][0] != order[i - 1][0]:
+            ax.axvline(i + 0.5, color="grey", ls="--", lw=0.8)
+            ax.text(i + 0.7, 1.02, f"v{order[i][0]}", fontsize=8)
+    ax.set_xlabel("episode (by end time)")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_title("Edge success across VLWA syncs (dashed: episodes of a new version begin)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
