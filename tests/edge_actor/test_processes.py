@@ -219,9 +219,8 @@ def test_the_residual_starts_at_zero_learns_reaches_inference_and_refreshes_afte
         assert st["demo_rows"] == sum(-(-read_episode(p, images=False).num_steps // STRIDE) for p in demos)
 
         # Rollouts flow in; the critic warms up, then the actor moves and new versions reach inference.
-        for i in range(4):
-            replay_episode(client, world.session, demos[i % 2], f"ep-{i}")
-        until(lambda: http.get("/status").json()["online_rows"] >= 20, 60, "rollout rows stored")
+        sent = sum(len(replay_episode(client, world.session, demos[i % 2], f"ep-{i}")) for i in range(4))
+        until(lambda: http.get("/status").json()["online_rows"] == sent, 60, "every rollout row stored")
         until(lambda: world.inference_version()["residual_adapters"][EDGE]["version"] >= 3, 120, "trained adapter")
         later = _act(client, demos[0])
         assert later.residual_version >= 3
@@ -254,6 +253,9 @@ def test_the_residual_starts_at_zero_learns_reaches_inference_and_refreshes_afte
             "an adapter trained against v1",
         )  # fmt: skip
         assert v["version"] > later.residual_version
+        edge.stop()
+        log = edge.log_path.read_text()
+        assert "refreshed" in log and TOKEN not in log and KEY not in log  # secrets never logged
     finally:
         tap.close()
         client.close()
