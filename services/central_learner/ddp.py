@@ -37,6 +37,8 @@ from shared.vlwa import PolicyInfo, VLWAPolicy
 
 log = logging.getLogger(__name__)
 
+_SECRET_VARIABLES = ("TANDEM_MANIFEST_KEY", "TANDEM_ADMIN_TOKEN", "TANDEM_OPERATOR_TOKEN", "TANDEM_SECRETS_FILE")
+
 
 class UpdateJob(BaseModel):
     base_dir: Path
@@ -118,10 +120,12 @@ class DDPFinetune:
             "-m", "services.central_learner.ddp", "--job", str(job_path), "--reports", str(work),
         ]  # fmt: skip
         log_path = work / "update.log"
+        # The ranks need no credentials: keep them out of their environment (and of anything they log).
+        env = {k: v for k, v in os.environ.items() if k not in _SECRET_VARIABLES}
         with log_path.open("wb") as out:
             try:
                 proc = subprocess.run(
-                    cmd, check=False, stdout=out, stderr=subprocess.STDOUT, timeout=self.config.timeout_s
+                    cmd, check=False, stdout=out, stderr=subprocess.STDOUT, timeout=self.config.timeout_s, env=env
                 )
             except subprocess.TimeoutExpired:
                 raise UpdateError(f"update timed out after {self.config.timeout_s} s (log {log_path})") from None
