@@ -34,7 +34,7 @@ import redis
 from pydantic import BaseModel, Field, ValidationError
 
 from services.central_learner.dataset import AggregatedDataset, TrainingSet
-from services.central_learner.intake import EpisodeStore
+from services.central_learner.intake import EpisodeStore, StoredEpisode
 from services.central_learner.metrics import Metrics
 from services.central_learner.publisher import WeightPublisher
 from services.central_learner.registry import RegistryError
@@ -256,7 +256,7 @@ class OuterLoop:
         )  # fmt: skip
         return report
 
-    def _round(self, report: RoundReport, records: list) -> None:
+    def _round(self, report: RoundReport, records: list[StoredEpisode]) -> None:
         registry, name = self.publisher.registry, self.publisher.name
         base = registry.current_manifest(name)
         if base is None:
