@@ -1,0 +1,154 @@
+"""The ablation table in one command: ``python -m services.central_learner.ablations --config RECIPE``.
+
+Trains and benchmarks four variants of one recipe with the same data and the same budget (steps, batch
+sizes, learning rates), then writes the table (JSON and Markdown) and the main-results figure with one
+bar per variant:
+
+- ``full``: the recipe as written;
+- ``no_wm``: without the world model (C_t = U_t; no stage 1);
+- ``standard_wm``: the world model trained without latent-action conditioning (no LAM);
+- ``no_explicit``: without explicit alignment (native actions concatenated and zero-padded, absolute
+  camera-frame ee poses: `ActionSpace("padded")`).
+
+Stage-1 work is shared where it is identical: ``no_explicit`` uses the full model's stage 1 as it is,
+and ``standard_wm`` its frame autoencoder and text tokenizer (it trains its own LAC-WM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+VARIANTS = ("full", "no_wm", "standard_wm", "no_explicit")
+DESCRIPTIONS = {
+    "full": "full model",
+    "no_wm": "without world model",
+    "standard_wm": "world model without latent-action conditioning",
+    "no_explicit": "without explicit alignment",
+}
+
+
+def variant_recipe(recipe: Any, variant: str) -> Any:
+    """The recipe of one variant (only the model changes; data and budgets stay)."""
+    model = recipe.model
+    if variant == "full":
+        return recipe
+    if variant == "no_wm":
+        return recipe.model_copy(
+            update={"model": model.model_copy(update={"wm": None}), "name": f"{recipe.name}-no_wm"}
+        )
+    if variant == "standard_wm":
+        if model.wm is None:
+            raise ValueError("standard_wm needs a recipe with a world model")
+        wm = {**model.wm, "latent_conditioning": False}
+        return recipe.model_copy(
+            update={"model": model.model_copy(update={"wm": wm}), "name": f"{recipe.name}-standard_wm"}
+        )
+    if variant == "no_explicit":
+        policy = {**model.policy, "action_space": "padded"}
+        return recipe.model_copy(
+            update={"model": model.model_copy(update={"policy": policy}), "name": f"{recipe.name}-no_explicit"}
+        )
+    raise ValueError(f"unknown variant {variant!r}; known: {VARIANTS}")
+
+
+def share_stage1(variant: str, full_dir: Path, run_dir: Path) -> None:
+    """Link the parts of the full model's stage 1 that this variant would train identically."""
+    stage1 = run_dir / "stage1"
+    parts = {"no_explicit": ("frame_ae", "lam", "wm", "text_tokenizer.json", "manifest.json"),
+             "standard_wm": ("frame_ae", "text_tokenizer.json")}.get(variant, ())  # fmt: skip
+    for name in parts:
+        src, dst = full_dir / "stage1" / name, stage1 / name
+        if src.exists() and not dst.exists():
+            stage1.mkdir(parents=True, exist_ok=True)
+            dst.symlink_to(os.path.relpath(src, stage1))
+
+
+def markdown_table(rows: dict[str, dict[str, float]]) -> str:
+    from services.central_learner.evaluation.figures import SEEN_COLUMNS, UNSEEN_COLUMNS
+
+    cols = [c for c in (*SEEN_COLUMNS, *UNSEEN_COLUMNS) if any(c in r for r in rows.values())]
+    head = "| variant | " + " | ".join(c.replace("/", " ") for c in cols) + " |"
+    sep = "|---|" + "---|" * len(cols)
+    lines = [head, sep]
+    for variant, figures in rows.items():
+        cells = [f"{figures[c]:.1f}" if c in figures else "" for c in cols]
+        lines.append(f"| {DESCRIPTIONS.get(variant, variant)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m services.central_learner.ablations", description=__doc__.split("\n")[0])
+    p.add_argument("--config", type=Path, required=True, help="the recipe of the full model")
+    p.add_argument("--out", type=Path, default=None, help="default: <recipe run_dir>-ablation")
+    p.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--trials", type=int, default=None, help="trials per task and split (default: the recipe's)")
+    p.add_argument("--splits", nargs="+", default=None, help="default: the recipe's evaluation splits")
+    p.add_argument("--tasks", nargs="+", default=None, help="default: every arm7 task")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    a = parse_args(argv)
+    import torch
+
+    from services.central_learner.evaluation.figures import plot_main_results
+    from services.central_learner.evaluation.harness import HarnessConfig, run_benchmark
+    from services.central_learner.evaluation.trials import PolicyController
+    from services.central_learner.train import run, stages_of
+    from services.central_learner.training.policy_stage import policy_dir
+    from services.central_learner.training.recipe import load_recipe
+    from shared.vlwa import VLWAPolicy
+
+    torch.set_num_threads(a.threads)
+    base = load_recipe(a.config, a.overrides)
+    out = a.out or base.run_dir.with_name(f"{base.run_dir.name}-ablation")
+    ev = base.evaluation
+    rows: dict[str, dict[str, float]] = {}
+    timings: dict[str, dict[str, float]] = {}
+    for variant in a.variants:
+        recipe = variant_recipe(base, variant)
+        run_dir = out / variant
+        run_dir.mkdir(parents=True, exist_ok=True)
+        share_stage1(variant, out / "full", run_dir)
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        for stage in stages_of(recipe, "all"):
+            if stage == "stage1" and (run_dir / "stage1" / "manifest.json").is_file():
+                continue
+            run(stage, recipe, run_dir, not a.no_progress)
+        train_wall, train_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        policy = VLWAPolicy.load(policy_dir(run_dir, "stage3"))
+        config = HarnessConfig(
+            splits=tuple(a.splits or ev.splits),
+            trials=a.trials or ev.trials,
+            tasks=tuple(a.tasks) if a.tasks else None,
+            chunk_steps=ev.chunk_steps,
+            videos=ev.videos,
+            image_size=policy.config.vlm.vision.image_size,
+            progress=not a.no_progress,
+        )
+        rep = run_benchmark(PolicyController(policy), config, run_dir / "eval", variant, version=policy.info.version)
+        rows[variant] = rep["headline"]
+        timings[variant] = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
+        print(json.dumps({variant: rows[variant]}, indent=1), flush=True)
+    table = {"recipe": base.name, "variants": {v: DESCRIPTIONS[v] for v in rows}, "scores": rows, "seconds": timings}
+    (out / "ablation.json").write_text(json.dumps(table, indent=1))
+    (out / "ablation.md").write_text(markdown_table(rows) + "\n")
+    plot_main_results(
+        {DESCRIPTIONS[v]: r for v, r in rows.items()}, out / "ablation.png", f"{base.name}: ablations (same budget)"
+    )
+    print(markdown_table(rows))
+    return table
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""Training recipes: what stages 1-3 read, how long they train, and the model they build (YAML files in configs/).
+
+A recipe is validated once, when it is loaded (`load_recipe`): unknown keys and bad values raise an error
+naming the field. Model sizes are overrides of the `shared.vlwa.config` defaults (`model_configs`), so
+a recipe states only what it changes. Paths are relative to the working directory (the repository root).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from shared.vlwa.config import FrameAEConfig, LAMConfig, PolicyConfig, WMConfig, from_dict, to_dict
+
+Channel = Literal["explicit", "implicit"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class GenerateJob(_Frozen):
+    """Scripted-expert episodes the recipe expects (`python -m services.central_learner.train data`)."""
+
+    source: str = Field(description="arm7 | biarm | human")
+    tasks: tuple[str, ...]
+    episodes: int = Field(ge=1, description="per task")
+    out: Path
+    split: str = "seen"
+    noise: float = Field(0.3, ge=0, le=1)
+    seed: int = 0
+    image_size: int = Field(64, ge=8)
+
+
+class DataSource(_Frozen):
+    """Where the episodes are: a curation manifest (preferred) or directories of MCAP files."""
+
+    dirs: tuple[Path, ...] = Field((), description="episode directories, searched recursively")
+    manifest: Path | None = Field(None, description="a curation manifest (`python -m services.central_learner.curate`)")
+    generate: tuple[GenerateJob, ...] = Field((), description="how to make the episodes when they are missing")
+
+    @model_validator(mode="after")
+    def _some(self) -> DataSource:
+        if not self.dirs and self.manifest is None:
+            raise ValueError("data: give a manifest or at least one directory")
+        return self
+
+
+class Selection(_Frozen):
+    """Which episodes and steps one stage trains on."""
+
+    sources: tuple[str, ...] = Field(description="embodiments: arm7, biarm, human")
+    channel: Channel = Field(
+        description="explicit: action supervision (robots + confident human clips); implicit: every kept clip"
+    )
+    splits: tuple[str, ...] = ("seen",)
+    tasks: tuple[str, ...] | None = Field(None, description="only these tasks (default: all)")
+    min_confidence: float = Field(
+        0.7, ge=0, le=1, description="without a manifest: human clips need this mean pose confidence for explicit"
+    )
+    episodes_per_group: int | None = Field(
+        None, ge=1, description="at most this many episodes per (source, task), the first by file name"
+    )
+    step_stride: int = Field(1, ge=1, description="use every n-th step as a sample's current step")
+
+
+class OptimConfig(_Frozen):
+    """One network's optimisation: AdamW, linear warm-up then cosine decay."""
+
+    steps: int = Field(ge=0)
+    batch_size: int = Field(ge=1)
+    lr: float = Field(gt=0)
+    weight_decay: float = Field(0.0, ge=0)
+    warmup: int = Field(0, ge=0, description="linear warm-up steps")
+    min_lr_ratio: float = Field(0.1, ge=0, le=1, description="the cosine ends at lr * this")
+    grad_clip: float = Field(1.0, gt=0)
+    checkpoint_every: int = Field(200, ge=1, description="steps between resumable checkpoints")
+
+
+class Stage1Recipe(_Frozen):
+    data: Selection
+    frame_ae: OptimConfig
+    lam: OptimConfig
+    wm: OptimConfig
+    gap: int = Field(1, ge=1, description="frames between o_t and o_t+1 (LAM pairs and LAC-WM future positions)")
+    holdout_fraction: float = Field(0.1, ge=0, lt=1, description="episodes kept out of training for diagnostics")
+    diagnostics_batch: int = Field(256, ge=4)
+
+
+class PolicyStageRecipe(_Frozen):
+    data: Selection
+    optim: OptimConfig
+    vqa_per_episode: int = Field(8, ge=0, description="VQA samples (question, answer) drawn per episode")
+
+
+class ModelRecipe(_Frozen):
+    """Overrides of the `shared.vlwa.config` defaults (nested dicts of field values)."""
+
+    frame_ae: dict[str, Any] = Field(default_factory=dict)
+    lam: dict[str, Any] = Field(default_factory=dict)
+    wm: dict[str, Any] | None = Field(default_factory=dict, description="null: no world model (ablation)")
+    policy: dict[str, Any] = Field(default_factory=dict, description="PolicyConfig fields other than wm")
+
+
+class EvalRecipe(_Frozen):
+    splits: tuple[str, ...] = ("seen", "stg", "ocag", "big")
+    trials: int = Field(20, ge=1, description="trials per task and split")
+    chunk_steps: int = Field(8, ge=1, description="steps of each chunk executed before replanning")
+    videos: int = Field(1, ge=0, description="trials per task and split saved as GIF")
+
+
+class Recipe(_Frozen):
+    name: str
+    seed: int = 0
+    run_dir: Path = Field(description="where every stage writes (overridable with --out)")
+    data: DataSource
+    model: ModelRecipe = Field(default_factory=ModelRecipe)
+    stage1: Stage1Recipe | None = Field(None, description="null only when model.wm is null")
+    stage2: PolicyStageRecipe | None = Field(None, description="null: stage 3 starts from a fresh policy")
+    stage3: PolicyStageRecipe
+    evaluation: EvalRecipe = Field(default_factory=EvalRecipe)
+
+    @model_validator(mode="after")
+    def _stage1_when_wm(self) -> Recipe:
+        if self.model.wm is not None and self.stage1 is None:
+            raise ValueError("stage1 is required when the model has a world model")
+        return self
+
+
+class RecipeError(ValueError):
+    pass
+
+
+def load_recipe(path: Path, overrides: list[str] | None = None) -> Recipe:
+    """Read a YAML recipe; `overrides` are ``dotted.key=value`` strings (value parsed as YAML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecipeError(f"recipe {path}: no such file")
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise RecipeError(f"recipe {path}: expected a mapping at the top level")
+    for item in overrides or []:
+        set_dotted(data, item)
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as e:
+        raise RecipeError(f"recipe {path}: {e}") from None
+
+
+def set_dotted(data: dict[str, Any], item: str) -> None:
+    """Apply ``a.b.c=value`` to nested dicts in place (missing levels are created)."""
+    key, sep, raw = item.partition("=")
+    if not sep or not key:
+        raise RecipeError(f"override {item!r}: expected key=value")
+    *parents, leaf = key.split(".")
+    node = data
+    for name in parents:
+        child = node.get(name)
+        if child is None:
+            child = node[name] = {}
+        if not isinstance(child, dict):
+            raise RecipeError(f"override {item!r}: {name} is not a mapping")
+        node = child
+    node[leaf] = yaml.safe_load(raw)
+
+
+def _merged(defaults: dict[str, Any], overrides: dict[str, Any], where: str) -> dict[str, Any]:
+    out = copy.deepcopy(defaults)
+    for key, value in overrides.items():
+        if key not in out:
+            raise RecipeError(f"model.{where}: unknown field {key!r}; known: {sorted(out)}")
+        if isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = _merged(out[key], value, f"{where}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def _build(cls: type, overrides: dict[str, Any], where: str, base: dict[str, Any] | None = None) -> Any:
+    try:
+        return from_dict(cls, _merged(base if base is not None else to_dict(cls()), overrides, where))
+    except (TypeError, ValueError) as e:
+        if isinstance(e, RecipeError):
+            raise
+        raise RecipeError(f"model.{where}: {e}") from None
+
+
+def model_configs(recipe: Recipe) -> tuple[FrameAEConfig, LAMConfig, WMConfig | None, PolicyConfig]:
+    """The component configs of a recipe. The world model's latent grid and channels follow the frame
+    autoencoder, its z_dim the LAM, and its vision/text towers the VLM's image size."""
+    m = recipe.model
+    frame_ae = _build(FrameAEConfig, m.frame_ae, "frame_ae")
+    lam = _build(LAMConfig, m.lam, "lam")
+    policy_fields = _merged(to_dict(PolicyConfig(wm=None)), m.policy, "policy")
+    wm = None
+    if m.wm is not None:
+        derived = {"latent_grid": frame_ae.latent_grid, "latent_channels": frame_ae.latent_channels, "z_dim": lam.z_dim}
+        for key, value in derived.items():
+            if key in m.wm and m.wm[key] != value:
+                raise RecipeError(f"model.wm.{key}={m.wm[key]} contradicts the frame AE / LAM ({value})")
+        wm = _build(WMConfig, {**derived, **m.wm}, "wm")
+    policy_fields["wm"] = to_dict(wm) if wm is not None else None
+    return frame_ae, lam, wm, _build(PolicyConfig, {}, "policy", base=policy_fields)

@@ -1,0 +1,108 @@
+"""Every entry point on a tiny budget: train (data, stage1-3, all, resume), evaluate, ablations, and the
+outer loop's finetune/evaluate adapters."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.central_learner import ablations, evaluate, train
+from services.central_learner.dataset import SampleRef, TrainingSet
+from services.central_learner.evaluation.outer import HarnessEvaluate
+from services.central_learner.training.finetune import Stage3Finetune
+from services.central_learner.training.recipe import OptimConfig
+from shared.recording import episode_files
+from shared.schemas.manifest import DataSummary
+from shared.vlwa import VLWAPolicy
+from tests.training.conftest import S, tiny_recipe, write_recipe
+
+
+@pytest.fixture(scope="module")
+def trained(episodes_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = tmp_path_factory.mktemp("run")
+    config = write_recipe(run / "tiny.yaml", tiny_recipe(episodes_dir, run / "out"))
+    results = train.main(["all", "--config", str(config), "--no-progress"])
+    assert set(results) == {"stage1", "stage2", "stage3"}
+    return run / "out"
+
+
+def test_train_all_writes_every_stage(trained: Path) -> None:
+    s1 = json.loads((trained / "stage1" / "manifest.json").read_text())
+    assert {"frame_ae", "lam", "wm"} <= set(s1["metrics"])
+    assert "lam_reconstruction_gap" in s1["metrics"] and "probe_r2" in s1["metrics"]
+    assert {"future_mse_with_latent", "future_mse_without_latent"} <= set(s1["metrics"]["wm_prediction"])
+    assert len(s1["data_manifest_hash"]) == 64
+    for stage in ("stage2", "stage3"):
+        m = json.loads((trained / stage / "manifest.json").read_text())
+        assert m["steps"] == 3 and {"fm", "loss"} <= set(m["metrics"])
+        assert (trained / stage / "loss.png").stat().st_size > 1000
+    s3 = json.loads((trained / "stage3" / "manifest.json").read_text())
+    assert set(s3["data"]["episodes_per_group"]) == {"arm7/cube_in_bin", "arm7/peg_in_hole"}
+    policy = VLWAPolicy.load(trained / "stage3" / "policy")
+    assert policy.info.parent_version == "tiny/stage2" and policy.config.wm is not None
+    view = np.zeros((S, S, 3), np.uint8)
+    out = policy.act({"head": view, "right": view}, "put the red cube in the bin", np.zeros(14), "arm7")
+    assert out.native.shape == (4, 14) and np.isfinite(out.native).all()
+
+
+def test_a_finished_stage_resumes_without_training(trained: Path) -> None:
+    before = (trained / "stage3" / "train_state" / "state.safetensors").read_bytes()
+    config = trained.parent / "tiny.yaml"
+    result = train.main(["stage3", "--config", str(config), "--no-progress"])
+    assert result["stage3"]["metrics"]["fm"] > 0
+    assert (trained / "stage3" / "train_state" / "state.safetensors").read_bytes() == before
+    assert json.loads((trained / "stage3" / "manifest.json").read_text())["resumed_from_step"] == 3
+
+
+def test_evaluate_cli(trained: Path, tmp_path: Path) -> None:
+    rep = evaluate.main([
+        "--checkpoint", str(trained / "stage3" / "policy"), "--split", "seen", "--split", "big", "--trials", "1",
+        "--tasks", "cube_in_bin", "--out", str(tmp_path), "--no-progress",
+    ])  # fmt: skip
+    assert set(rep["splits"]) == {"seen", "big"} and 0 <= rep["seen_average"] <= 100
+    assert (tmp_path / "scores.json").is_file() and len(list((tmp_path / "videos").glob("*.gif"))) == 2
+
+
+def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
+    config = write_recipe(tmp_path / "tiny.yaml", tiny_recipe(episodes_dir, tmp_path / "run"))
+    table = ablations.main([
+        "--config", str(config), "--out", str(tmp_path / "abl"), "--trials", "1", "--splits", "seen",
+        "--tasks", "cube_in_bin", "--no-progress",
+    ])  # fmt: skip
+    assert list(table["scores"]) == list(ablations.VARIANTS)
+    assert all("seen/AVG" in row for row in table["scores"].values())
+    assert VLWAPolicy.load(tmp_path / "abl" / "no_wm" / "stage3" / "policy").config.wm is None
+    assert VLWAPolicy.load(tmp_path / "abl" / "no_explicit" / "stage3" / "policy").config.action_space == "padded"
+    std = VLWAPolicy.load(tmp_path / "abl" / "standard_wm" / "stage3" / "policy").config.wm
+    assert std is not None and not std.latent_conditioning
+    assert not (tmp_path / "abl" / "standard_wm" / "stage1" / "lam").exists()
+    assert "without explicit alignment" in (tmp_path / "abl" / "ablation.md").read_text()
+
+
+def test_data_command_generates_only_what_is_missing(tmp_path: Path) -> None:
+    recipe = tiny_recipe(tmp_path / "d", tmp_path / "run")
+    recipe["data"]["generate"] = [
+        {"source": "arm7", "tasks": ["cube_in_bin"], "episodes": 1, "out": str(tmp_path / "d"), "image_size": S}
+    ]
+    config = write_recipe(tmp_path / "r.yaml", recipe)
+    assert train.main(["data", "--config", str(config), "--no-progress"]) == {"arm7/cube_in_bin": 1}
+    assert train.main(["data", "--config", str(config), "--no-progress"]) == {"arm7/cube_in_bin": 0}
+
+
+def test_outer_loop_adapters(trained: Path, episodes_dir: Path, tmp_path: Path) -> None:
+    path = str(episode_files(episodes_dir / "arm7")[0])
+    refs = [SampleRef(source="post_training", path=path, step=t) for t in (0, 5, 9, 20)]
+    tset = TrainingSet(
+        samples=refs, summary=DataSummary(episodes=1, notes="test"), ratios={"post_training": 1.0},
+        available={"post_training": 4},
+    )  # fmt: skip
+    finetune = Stage3Finetune(OptimConfig(steps=2, batch_size=2, lr=1e-3))
+    out = finetune(trained / "stage3" / "policy", tset, tmp_path / "candidate")
+    tuned = VLWAPolicy.load(out)
+    assert tuned.info.parent_version == "tiny/stage3" and tuned.info.version == "tiny/stage3+finetune"
+    assert not (tmp_path / "candidate.train").exists()
+    scores = HarnessEvaluate(tasks=("cube_in_bin",))(out, [1, 2])
+    assert scores["trials"] == 2 and 0 <= scores["success_rate"] <= 1 and "score/cube_in_bin" in scores
