@@ -346,10 +346,16 @@ def test_a_real_rollout_worker_feeds_the_edge_and_its_simulated_operator_takes_o
         record = until(lambda: (e := http.get("/episodes").json()) and e[-1], 180, "the worker's episode summary")
         assert record["summary"]["env_id"] == "sim-0.0" and record["summary"]["interventions"] >= 1
         assert record["segments"] and record["forwarded"]
-        st = http.get("/status").json()
-        by_source = _metric_values(http.get("/metrics").text, "tandem_edge_transitions_total")
+        until(lambda: not worker.alive(), 60, "the worker done with its one episode")
+
+        def counted() -> tuple[dict[str, Any], dict[str, float]] | None:
+            by_source = _metric_values(http.get("/metrics").text, "tandem_edge_transitions_total")
+            st = http.get("/status").json()
+            done = st["queued"] == 0 and st["online_rows"] == sum(by_source.values())
+            return (st, by_source) if done else None
+
         # Every transition is a rollout row; the operator's are prior rows too.
-        assert st["online_rows"] == by_source['source="online"'] + by_source['source="intervention"']
+        st, by_source = until(counted, 30, "every transition stored")
         assert by_source['source="intervention"'] >= 1 and st["prior_rows"] == by_source['source="intervention"']
         audit = http.get("/audit", headers={"authorization": f"Bearer {TOKEN}"}).json()["operator"]
         kinds = [(a["kind"], a["operator"], a["env_id"]) for a in audit]
