@@ -49,6 +49,8 @@ from shared.testing.processes import ServiceProcess
 from shared.testing.redis_server import RedisServer
 from shared.testing.stack import start_router
 from shared.transport import Subscription, open_session
+from shared.vlwa.checkpoint import read_manifest
+from shared.vlwa.config import PolicyConfig, from_dict
 
 EDGE, WORKER = "edge-0", "sim-0"
 TOKEN = "inner-loop-benchmark-token"
@@ -84,8 +86,8 @@ class EvalPoint:
 class Evaluator:
     """Episodes without an operator, in this process: POST /act (mode eval), execute K steps, repeat."""
 
-    def __init__(self, url: str, task: str, split: str, chunk_steps: int, gate: list[str]) -> None:
-        self.env = make_env("arm7", task, split)
+    def __init__(self, url: str, task: str, split: str, *, chunk_steps: int, gate: list[str], image_size: int) -> None:
+        self.env = make_env("arm7", task, split, image_size=image_size)
         self.client = InferenceClient(url, timeout_s=60.0, retry_for_s=120.0)
         self.chunk_steps = chunk_steps
         self.gate = set(gate)
@@ -158,15 +160,11 @@ def progress(bar: tqdm, summaries: Summaries) -> int:
     return done
 
 
-def policy_dims(checkpoint: Path | None) -> dict[str, int]:
-    """The residual's horizon and embedding size for the served policy (random init: the default config)."""
-    from shared.vlwa.checkpoint import read_manifest
-    from shared.vlwa.config import PolicyConfig, from_dict
-
-    config = (
-        PolicyConfig() if checkpoint is None else from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
-    )
-    return {"horizon": config.expert.horizon, "embedding_dim": config.vlm.dim}
+def served_config(checkpoint: Path | None) -> PolicyConfig:
+    """The served policy's config (random init: the default), for the residual's shapes and the image size."""
+    if checkpoint is None:
+        return PolicyConfig()
+    return from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
 
 
 def ok(url: str) -> bool:
@@ -205,12 +203,15 @@ def main() -> None:
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
+    config = served_config(args.checkpoint)
+    image_size = config.vlm.vision.image_size
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; output in {out}")
     demos = out / "demos"
     if not any(demos.glob("*.mcap")):
         subprocess.run(
             [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", args.task, "--split",
-             "seen", "--episodes", str(args.demos), "--out", str(demos), "--seed", str(args.seed + 7)],
+             "seen", "--episodes", str(args.demos), "--out", str(demos), "--seed", str(args.seed + 7),
+             "--image-size", str(image_size)],
             check=True, stdout=subprocess.DEVNULL,
         )  # fmt: skip
     redis_server = RedisServer(out / "redis", port=free_port()).start()
@@ -243,7 +244,12 @@ def main() -> None:
             "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
             "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
             "TANDEM_EDGE_RESIDUAL": json.dumps(
-                {"bound": args.bound, "explore_std": args.explore_std, **policy_dims(args.checkpoint)}
+                {
+                    "bound": args.bound,
+                    "explore_std": args.explore_std,
+                    "horizon": config.expert.horizon,
+                    "embedding_dim": config.vlm.dim,
+                }
             ),
             "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd}),
             "TANDEM_EDGE_PUBLISH_EVERY": "50",
@@ -253,7 +259,9 @@ def main() -> None:
         procs.append(edge)
         wait(lambda: ok(f"{edge_url}/readyz"), 300, "edge ready", edge)
         wait(lambda: httpx.get(f"{edge_url}/status").json()["demos_loaded"], 900, "demonstrations labelled", edge)
-        evaluator = Evaluator(inf_url, args.task, args.split, args.chunk_steps, args.gate)
+        evaluator = Evaluator(
+            inf_url, args.task, args.split, chunk_steps=args.chunk_steps, gate=args.gate, image_size=image_size
+        )
         seeds = [EVAL_SEED0 + i for i in range(args.eval_episodes)]
         points = [evaluator.run(seeds, None, 0, "base")]
         print(f"base policy: {points[0].successes}/{points[0].n} successes")
@@ -266,6 +274,7 @@ def main() -> None:
                 "--node-id", WORKER, "--edge-id", EDGE, "--inference-url", inf_url, "--data-dir", str(rollouts),
                 "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
                 "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
+                "--image-size", str(image_size),
                 "--operator.enabled", "true", "--operator.api-url", edge_url,
                 "--operator.stall-decisions", str(args.stall_decisions),
             ],
