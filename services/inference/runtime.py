@@ -50,12 +50,6 @@ class Runtime:
             on_batch=self._observe_batch,
         )
         self.decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="decode")
-        # Threads for the other parts of a split batch (the batcher's own thread runs the first part).
-        self._parts = (
-            ThreadPoolExecutor(settings.policy_threads - 1, thread_name_prefix="policy-part")
-            if settings.policy_threads > 1
-            else None
-        )
         self.requests = 0
         self._batch_ids = itertools.count(1)
         self.started_at = time.time()
@@ -91,8 +85,6 @@ class Runtime:
             self._heartbeats.close()
         await self.batcher.stop()
         self.decode_pool.shutdown(wait=False, cancel_futures=True)
-        if self._parts is not None:
-            self._parts.shutdown(wait=False, cancel_futures=True)
         if self.session is not None:
             self.session.close()
 
@@ -136,9 +128,7 @@ class Runtime:
         served = self.slot.served
         if served is None:  # cannot happen: requests are refused with 503 until a model serves
             return [RuntimeError("no model")] * len(jobs)
-        batch_id = next(self._batch_ids)
-        parts = self.settings.policy_threads
-        return run_batch(served, self.slot.adapters, jobs, batch_id=batch_id, parts=parts, pool=self._parts)
+        return run_batch(served, self.slot.adapters, jobs, batch_id=next(self._batch_ids))
 
     def _observe_batch(self, size: int, seconds: float) -> None:
         self.metrics.batch_size.observe(size)

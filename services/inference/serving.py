@@ -7,12 +7,10 @@ from the next batch: a batch never mixes versions and every outcome names the ve
 
 from __future__ import annotations
 
-import itertools
 import logging
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Literal
@@ -129,34 +127,12 @@ class Outcome:
 
 
 def run_batch(
-    served: Served,
-    adapters: Mapping[str, Adapter],
-    jobs: Sequence[Job],
-    *,
-    batch_id: int = 0,
-    parts: int = 1,
-    pool: ThreadPoolExecutor | None = None,
+    served: Served, adapters: Mapping[str, Adapter], jobs: Sequence[Job], *, batch_id: int = 0
 ) -> list[Outcome | Exception]:
     """Run `jobs` as one batch on `served` (seeded jobs draw their own noise) and apply residuals.
 
-    With `parts` > 1 the batch is split into that many parts that run side by side, the first on this
-    thread and the others on `pool`, all on the same `served` (one batch, one version). Failures are per
-    job (an Exception in its place), so one bad request never fails its batch-mates."""
-    n = min(len(jobs), parts if pool is not None else 1)
-    bounds = np.linspace(0, len(jobs), n + 1).round().astype(int)
-    split = [list(jobs[a:b]) for a, b in itertools.pairwise(bounds)]
-    others = (
-        [] if pool is None else [pool.submit(_run_part, served, adapters, p, batch_id, len(jobs)) for p in split[1:]]
-    )
-    out = _run_part(served, adapters, split[0], batch_id, len(jobs))
-    for f in others:
-        out += f.result()
-    return out
-
-
-def _run_part(
-    served: Served, adapters: Mapping[str, Adapter], jobs: Sequence[Job], batch_id: int, batch_size: int
-) -> list[Outcome | Exception]:
+    Failures are per job (an Exception in its place), so one bad request never fails its batch-mates."""
+    batch_size = len(jobs)
     t0 = time.perf_counter()
     results = _act(served.policy, jobs)
     refined = _residuals(served, adapters, jobs, results)

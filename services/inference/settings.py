@@ -31,13 +31,6 @@ class InferenceSettings(BaseSettings):
         DEFAULT_MAX_PIXELS, ge=1, description="images claiming more pixels are refused before decoding"
     )
     decode_threads: int = Field(2, ge=1, le=64, description="threads that decode PNG/JPEG images")
-    policy_threads: int = Field(
-        2,
-        ge=1,
-        le=64,
-        description="a batch is split into this many parts run side by side, one thread each (with torch-threads "
-        "1: one core each)",
-    )
     torch_threads: int | None = Field(
         1,
         ge=1,
