@@ -148,7 +148,7 @@ class Load:
     sent: list[float] = field(default_factory=list)
     done: list[float] = field(default_factory=list)
     versions: list[int] = field(default_factory=list)
-    server_ms: list[tuple[float, float, float]] = field(default_factory=list)  # decode, queue, model
+    server_ms: list[tuple[float, float, float, float]] = field(default_factory=list)  # decode, queue, model, total
     errors: list[str] = field(default_factory=list)
     seconds: float = 0.0
     mean_batch: float = float("nan")
@@ -200,7 +200,7 @@ async def closed_loop(
                 load.done.append(loop.time())
                 load.versions.append(resp.model_version)
                 t = resp.timing
-                load.server_ms.append((t.decode_ms, t.queue_ms, t.model_ms))
+                load.server_ms.append((t.decode_ms, t.queue_ms, t.model_ms, t.total_ms))
 
     await asyncio.gather(*(one() for _ in range(clients)))
     load.seconds = (max(load.done) - start) if load.done else seconds
