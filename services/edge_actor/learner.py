@@ -372,9 +372,11 @@ class InnerLoop:
             **{k: float(v) for k, v in self.last_losses.items()},
         }
         data = DataSummary(
-            episodes=0, interventions=int(self.online.column("intervention").sum()) if len(self.online) else 0,
-            notes=f"edge {self.config.edge_id}: {st.rollout_rows} rollout rows, {st.demo_rows} demonstration rows",
-        )  # fmt: skip
+            episodes=len(set(self.online.text("episode_id"))),
+            interventions=int(self.online.column("intervention").sum()) if len(self.online) else 0,
+            notes=f"edge {self.config.edge_id}: {st.rollout_rows} rollout rows (interventions: rows), "
+            f"{st.demo_rows} demonstration rows",
+        )
         with torch.no_grad():
             manifest = self.publication.publish(self.td3.actor, st.trained_against, metrics, data)
         st.adapter_version = manifest.version
