@@ -172,6 +172,14 @@ def to_batch(
     return PolicyBatch.concat(parts)
 
 
+def thin_fast(batch: PolicyBatch, fraction: float, seed: int) -> PolicyBatch:
+    """Keep the FAST target on a random `fraction` of the samples that have one (seeded)."""
+    if fraction >= 1.0:
+        return batch
+    keep = torch.from_numpy(np.random.default_rng(seed).random(len(batch)) < fraction)
+    return dataclasses.replace(batch, has_fast=batch.has_fast & keep)
+
+
 def pad_wm_features(batch: PolicyBatch, length: int) -> PolicyBatch:
     """Pad D_t to `length` tokens (invalid zeros at the end) so pieces with different views concatenate.
 

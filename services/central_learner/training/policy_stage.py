@@ -14,6 +14,7 @@ resumed run continues with the same tokenizers and statistics), ``train_state/``
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -23,10 +24,11 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from services.central_learner.training.augment import random_shift
 from services.central_learner.training.curves import plot_curves
 from services.central_learner.training.episodes import data_hash, select_episodes
 from services.central_learner.training.loop import LoopResult, TrainLoop, summary
-from services.central_learner.training.policy_data import Collected, collect, fresh_policy, to_batch
+from services.central_learner.training.policy_data import Collected, collect, fresh_policy, thin_fast, to_batch
 from services.central_learner.training.recipe import OptimConfig, PolicyStageRecipe, Recipe, model_configs
 from services.central_learner.training.stage1 import TEXT_TOKENIZER
 from shared.vlwa import PolicyBatch, PolicyInfo, VLWAPolicy
@@ -53,13 +55,19 @@ def train_policy(
     *,
     seed: int,
     name: str,
+    shift: int = 0,
     progress: bool = True,
 ) -> LoopResult:
-    """Optimise the VLM and the expert on uniformly drawn mini-batches of `batch` (in place)."""
+    """Optimise the VLM and the expert on uniformly drawn mini-batches of `batch` (in place), every view
+    shifted at random by up to `shift` pixels."""
 
     def step(rng: np.random.Generator, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        idx = torch.from_numpy(rng.integers(len(batch), size=optim.batch_size))
-        return policy.loss(batch[idx], generator)
+        sub = batch[torch.from_numpy(rng.integers(len(batch), size=optim.batch_size))]
+        if shift:
+            sub = dataclasses.replace(
+                sub, obs=dataclasses.replace(sub.obs, images=random_shift(sub.obs.images, shift, rng))
+            )
+        return policy.loss(sub, generator)
 
     loop = TrainLoop(name, {"policy": policy.model}, policy.trainable_parameters(), optim, state_dir, seed, progress)
     result = loop.run(step)
@@ -121,7 +129,7 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
     samples = data.samples
     del data  # the raw samples hold every image a second time; only the batch is needed from here on
     order = np.random.default_rng(recipe.seed).permutation(len(samples))
-    batch = to_batch(policy, [samples[i] for i in order], progress=progress)
+    batch = thin_fast(to_batch(policy, [samples[i] for i in order], progress=progress), cfg.fast_fraction, recipe.seed)
     del samples, order
     prep_wall, prep_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     result = train_policy(
@@ -131,6 +139,7 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
         out / "train_state",
         seed=recipe.seed,
         name=f"{recipe.name} {stage}",
+        shift=cfg.shift_augment,
         progress=progress,
     )
     policy.info = PolicyInfo(f"{recipe.name}/{stage}", parent_version, summary_data)

@@ -95,6 +95,10 @@ class PolicyStageRecipe(_Frozen):
     data: Selection
     optim: OptimConfig
     vqa_per_episode: int = Field(8, ge=0, description="VQA samples (question, answer) drawn per episode")
+    shift_augment: int = Field(0, ge=0, le=16, description="random shift of every view by up to this many pixels")
+    fast_fraction: float = Field(
+        1.0, ge=0, le=1, description="chunk samples that keep their FAST target (the FAST head costs ~1/3 of a step)"
+    )
 
 
 class ModelRecipe(_Frozen):
