@@ -189,9 +189,10 @@ class InnerLoop:
         self._observe()
 
     def ensure_published(self) -> None:
-        """Publish the actor unless the registry's current version is the one restored (a fresh edge: the
-        zero residual; an edge whose artifact store was lost: what it restored, as a new version)."""
-        if self.publication.current() is None or self.state.adapter_version is None:
+        """Publish the actor unless the registry's current version is the one restored and can be served (a
+        fresh edge: the zero residual; an edge whose artifact store was lost: what it restored, anew)."""
+        current = self.publication.current()
+        if current is None or self.state.adapter_version is None or not self.publication.store.has(current.sha256):
             self._publish("initial")
 
     def start(self) -> InnerLoop:
