@@ -24,7 +24,7 @@ ALL_ENVS = "all"
 
 class EnvInfo(BaseModel):
     env_id: str
-    worker: str | None = Field(None, description="rollout worker process (when it says)")
+    worker: str | None = Field(None, description="rollout worker process: workers name their envs <node_id>.<i>")
     task: str | None = None
     embodiment: str | None = None
     episode_id: str | None = None
@@ -67,6 +67,7 @@ class EnvTable:
             env = self._envs.get(t.env_id) or EnvInfo(env_id=t.env_id)
             self._envs[t.env_id] = env.model_copy(
                 update={
+                    "worker": t.env_id.rsplit(".", 1)[0] if "." in t.env_id else None,
                     "task": t.task,
                     "embodiment": t.embodiment,
                     "episode_id": t.episode_id,
