@@ -84,7 +84,9 @@ class FrameAEConfig:
     """Per-view autoencoder: 64x64x3 -> latent_grid^2 x latent_channels (the LAC-WM's future targets)."""
 
     image_size: int = 64
-    channels: tuple[int, ...] = (32, 64, 64, 64)
+    channels: tuple[int, ...] = (16, 32, 64, 64)
+    """Encoder widths of the stride-2 convolutions; the decoder mirrors them (narrow at full resolution,
+    where a conv costs the most)."""
     latent_channels: int = 8
     l1_weight: float = 1.0
     ssim_weight: float = 0.5
@@ -99,10 +101,13 @@ class LAMConfig:
     """Latent action model over composite (S, 3S) observation pairs. Loss weights documented in `lam.py`."""
 
     image_size: int = 64
-    enc_channels: tuple[int, ...] = (32, 64, 128, 128)
-    dec_channels: tuple[int, ...] = (32, 64, 128)
+    resolution: int = 32
+    """Per-view side the LAM works at: composites are average-pooled from image_size first. Half
+    resolution costs a quarter of the work and still shows the gripper and the objects moving."""
+    enc_channels: tuple[int, ...] = (16, 32, 64, 64)
+    dec_channels: tuple[int, ...] = (16, 32, 64)
     z_dim: int = 16
-    z_map_channels: int = 16
+    z_map_channels: int = 8
     beta: float = 1e-3
     l1_weight: float = 1.0
     ssim_weight: float = 0.5
@@ -112,6 +117,15 @@ class LAMConfig:
     """A pixel counts as moving when any channel changes by more than this (images in [0, 1])."""
     depth_scale: float = 2.0
     """Depth in metres is divided by this (and clipped to [0, 1]) before the L1 depth term."""
+
+    def __post_init__(self) -> None:
+        if self.image_size % self.resolution or self.resolution % 2 ** len(self.enc_channels):
+            raise ValueError(
+                f"lam: resolution {self.resolution} must divide image_size {self.image_size} "
+                f"and be divisible by 2^{len(self.enc_channels)}"
+            )
+        if len(self.dec_channels) != 3 or self.resolution % 8:
+            raise ValueError("lam: the decoder has three stride-2 levels (resolution divisible by 8)")
 
 
 @dataclass(frozen=True)
@@ -162,7 +176,8 @@ class ExpertConfig:
     dim: int = 128
     layers: int = 3
     heads: int = 4
-    mlp_ratio: int = 4
+    mlp_ratio: int = 2
+    """Narrower than the VLM's: the expert runs flow_steps times per chunk, and its MLP is most of that."""
     horizon: int = 16
     """H: actions per chunk."""
     action_dim: int = 130

@@ -17,8 +17,8 @@ from torch import Tensor, nn
 
 from shared.canonical import CANONICAL_DIM
 from shared.vlwa.config import ExpertConfig
-from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity
-from shared.vlwa.layers import KV, Block, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask
+from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity, velocity_from_clean
+from shared.vlwa.layers import KV, Block, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask, sincos_1d
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class ActionExpert(nn.Module):
         self.source_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # U_t, D_t, state
         self.state_in = nn.Linear(2 * CANONICAL_DIM, d)
         self.action_in = nn.Linear(config.action_dim, d)
-        self.queries = nn.Parameter(torch.randn(config.horizon, d) * 0.02)
+        self.queries = nn.Parameter(sincos_1d(config.horizon, d))  # which step of the chunk
         self.time = TimeEmbedding(d)
         self.context_kv = nn.ModuleList(PrefixKV(d, config.heads) for _ in range(config.layers))
         self.blocks = nn.ModuleList(Block(d, config.heads, config.mlp_ratio) for _ in range(config.layers))
@@ -74,24 +74,27 @@ class ActionExpert(nn.Module):
         mask = torch.cat([key_mask(ctx_valid).expand(B, 1, H, -1), ctx_valid.new_ones(B, 1, H, H)], dim=-1)
         return ExpertContext(tuple(kv(ctx) for kv in self.context_kv), additive_mask(mask, ctx.dtype))
 
-    def _velocity(self, ctx: ExpertContext, x: Tensor, t_emb: Tensor) -> Tensor:
-        h = self.action_in(x) + self.queries + t_emb[:, None]
+    def _velocity(self, ctx: ExpertContext, x: Tensor, tau: Tensor, token_bias: Tensor) -> Tensor:
+        """token_bias: action queries + time embedding, (B or 1, H, d). The network estimates the clean
+        chunk; the velocity follows from it (`flow.velocity_from_clean`)."""
+        h = self.action_in(x) + token_bias
         for kv, block in zip(ctx.kv, self.blocks, strict=True):
             h = block(h, ctx.mask, kv)
-        return self.out(self.out_norm(h))
+        return velocity_from_clean(self.out(self.out_norm(h)), x, tau)
 
     def velocity(self, ctx: ExpertContext, x_tau: Tensor, tau: Tensor) -> Tensor:
         """x_tau (B, H, 130), tau (B,) -> predicted velocity (B, H, 130)."""
-        return self._velocity(ctx, x_tau, self.time(tau))
+        return self._velocity(ctx, x_tau, tau, self.queries + self.time(tau)[:, None])
 
     def sample(self, ctx: ExpertContext, noise: Tensor, steps: int | None = None) -> Tensor:
         """Euler integration from `noise` (B, H, 130) at tau = 0 to the chunk at tau = 1, reusing ctx."""
         n = steps or self.config.flow_steps
         taus = torch.arange(n, dtype=noise.dtype, device=noise.device) / n
-        t_emb = self.time(taus)  # every step's time embedding in one call
+        # Every step's queries + time embedding in one call: the steps then cost the blocks only.
+        token_bias = self.queries + self.time(taus)[:, None]  # (n, H, d)
         x = noise
         for k in range(n):
-            x = x + self._velocity(ctx, x, t_emb[k].expand(x.shape[0], -1)) / n
+            x = torch.add(x, self._velocity(ctx, x, taus[k], token_bias[k : k + 1]), alpha=1.0 / n)
         return x
 
     def loss(

@@ -2,6 +2,13 @@
 
 Path (paper Eq. flow_matching_path): x_tau = (1 - tau) eps + tau y, target velocity v* = y - eps,
 tau ~ U(0, 1); tau = 0 is noise and tau = 1 is data, so sampling integrates from 0 to 1.
+
+The networks output a clean-sample estimate y_hat and the velocity is derived from it,
+v_hat = (y_hat - x_tau) / (1 - tau) (`velocity_from_clean`), which is exactly the velocity of the
+path through x_tau towards y_hat. The losses stay the paper's losses on velocities. Predicting y
+directly is far more sample-efficient at this training budget: at tau = 0 the network only has to
+produce E[y | context] instead of also learning to pass -eps through all its layers (measured here:
+with direct velocity prediction, 600 steps left the sampled chunk worse than a constant).
 """
 
 from __future__ import annotations
@@ -25,6 +32,18 @@ def interpolate(eps: Tensor, y: Tensor, tau: Tensor) -> Tensor:
 
 def target_velocity(eps: Tensor, y: Tensor) -> Tensor:
     return y - eps
+
+
+MIN_GAP = 0.05
+"""Smallest 1 - tau divided by in `velocity_from_clean` (bounds the error gain near tau = 1)."""
+
+
+def velocity_from_clean(y_hat: Tensor, x_tau: Tensor, tau: Tensor) -> Tensor:
+    """v_hat = (y_hat - x_tau) / max(1 - tau, MIN_GAP), tau (B,) or scalar broadcast over trailing dims."""
+    gap = (1.0 - tau).clamp_min(MIN_GAP)
+    if gap.dim() == 1:
+        gap = gap.view(-1, *([1] * (x_tau.dim() - 1)))
+    return (y_hat - x_tau) / gap
 
 
 def masked_fm_loss(v_hat: Tensor, v_star: Tensor, mask: Tensor) -> Tensor:

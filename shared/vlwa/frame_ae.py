@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from shared.vlwa.config import FrameAEConfig
 from shared.vlwa.image_losses import l1, masked_view_mean, ssim
+from shared.vlwa.layers import init_convs
 from shared.vlwa.observation import NUM_VIEWS, split_views
 
 
@@ -34,10 +35,11 @@ class FrameAutoencoder(nn.Module):
             c_in = c
         enc.append(nn.Conv2d(c_in, config.latent_channels, 1))
         self.encoder = nn.Sequential(*enc)
-        self.dec_in = nn.Conv2d(config.latent_channels, config.channels[-1], 1)
-        rev = (*config.channels[::-1], config.channels[0])
-        self.dec = nn.ModuleList(nn.Conv2d(a, b, 3, padding=1) for a, b in itertools.pairwise(rev))
-        self.dec_out = nn.Conv2d(config.channels[0], 3, 3, padding=1)
+        rev = config.channels[::-1]  # decoder widths mirror the encoder's: narrow at full resolution
+        self.dec_in = nn.Conv2d(config.latent_channels, rev[0], 1)
+        self.dec = nn.ModuleList(nn.Conv2d(a, b, 3, padding=1) for a, b in itertools.pairwise((*rev, rev[-1])))
+        self.dec_out = nn.Conv2d(rev[-1], 3, 3, padding=1)
+        init_convs(self)
         self.register_buffer("latent_mean", torch.zeros(config.latent_channels))
         self.register_buffer("latent_std", torch.ones(config.latent_channels))
 
@@ -57,22 +59,28 @@ class FrameAutoencoder(nn.Module):
 
     def decode(self, latents: Tensor) -> Tensor:
         """Standardised latents (B, 3, c, g, g) -> views (B, 3, 3, S, S) in [0, 1]."""
-        B = latents.shape[0]
-        z = latents * self.latent_std[:, None, None] + self.latent_mean[:, None, None]
-        h = nnf.gelu(self.dec_in(z.flatten(0, 1)))
+        x = self._decode_views(latents.flatten(0, 1))
+        return x.view(latents.shape[0], NUM_VIEWS, *x.shape[1:])
+
+    def _decode_views(self, z: Tensor) -> Tensor:
+        """Standardised latents of n views (n, c, g, g) -> (n, 3, S, S) in [0, 1]."""
+        z = z * self.latent_std[:, None, None] + self.latent_mean[:, None, None]
+        h = nnf.gelu(self.dec_in(z))
         for conv in self.dec:
             h = nnf.gelu(conv(nnf.interpolate(h, scale_factor=2, mode="nearest")))
-        x = torch.sigmoid(self.dec_out(h))
-        return x.view(B, NUM_VIEWS, *x.shape[1:])
+        return torch.sigmoid(self.dec_out(h))
 
     def loss(self, images: Tensor, present: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """Reconstruction loss over present views: l1_weight * L1 + ssim_weight * (1 - SSIM)."""
-        S = self.config.image_size
-        target = (self._views(images).view(images.shape[0], NUM_VIEWS, 3, S, S) + 1.0) / 2.0
-        pred = self.decode(self.encode(images))
+        views = self._views(images)[present.reshape(-1)]  # absent views are not even encoded
+        raw = self.encoder(views)
+        z = (raw - self.latent_mean[:, None, None]) / self.latent_std[:, None, None]
+        pred = self._decode_views(z)[:, None]
+        target = ((views + 1.0) / 2.0)[:, None]
+        ones = torch.ones(len(views), 1, dtype=torch.bool)
         terms = {
-            "l1": masked_view_mean(l1(pred, target), present),
-            "ssim": masked_view_mean(1.0 - ssim(pred, target), present),
+            "l1": masked_view_mean(l1(pred, target), ones),
+            "ssim": masked_view_mean(1.0 - ssim(pred, target), ones),
         }
         total = self.config.l1_weight * terms["l1"] + self.config.ssim_weight * terms["ssim"]
         return total, terms

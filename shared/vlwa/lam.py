@@ -5,7 +5,9 @@
   N(0, I) weighted by beta).
 - Forward decoder T(o_t, z) -> o_t+1 and next depth: a U-Net over o_t with skip connections that
   predicts the *change* (o_t+1 = o_t + delta), so static content is free and z only has to carry the
-  transition; z enters at the bottleneck as FiLM plus a learned spatial map.
+  transition; z enters as a learned spatial map at the bottleneck and as FiLM at every level.
+- Both work at `LAMConfig.resolution` (32 px per view by default, average-pooled from the 64 px
+  composite): a quarter of the work of full resolution, and the moving gripper is still visible.
 
 Loss = sum_r lambda_r l_r + beta KL, per view and averaged over present views. Default weights
 (`LAMConfig`): L1 1.0 (pixels), SSIM 0.5 (1 - SSIM, the structural stand-in for LPIPS), motion 2.0
@@ -35,6 +37,7 @@ from shared.vlwa.image_losses import (
     ssim,
     to_unit,
 )
+from shared.vlwa.layers import init_convs
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -46,13 +49,21 @@ class LAMEncoder(nn.Module):
         super().__init__()
         chans = (9, *config.enc_channels)
         self.convs = nn.Sequential(*(_conv(a, b, 2) for a, b in itertools.pairwise(chans)))
-        down = 2 ** len(config.enc_channels)
-        flat = config.enc_channels[-1] * (config.image_size // down) * (3 * config.image_size // down)
+        flat = 2 * config.enc_channels[-1]
+        # Batch-normalised features give the posterior means unit-scale variation between transitions
+        # from the start. Without it they begin near-constant (a transition changes few pixels) and the
+        # decoder learns to ignore z before the encoder has learnt anything (posterior collapse).
+        self.norm = nn.BatchNorm1d(flat)
         self.head = nn.Linear(flat, 2 * config.z_dim)
+        # Start with a small posterior variance: with unit noise on z at initialisation the decoder
+        # learns to ignore z before the encoder has learnt anything (posterior collapse).
+        with torch.no_grad():
+            self.head.bias[config.z_dim :] = -4.0
 
     def forward(self, x_t: Tensor, x_t1: Tensor) -> tuple[Tensor, Tensor]:
         h = self.convs(torch.cat([x_t, x_t1, x_t1 - x_t], dim=1))
-        mu, logvar = self.head(h.flatten(1)).chunk(2, dim=-1)
+        feats = torch.cat([h.mean(dim=(2, 3)), h.amax(dim=(2, 3))], dim=1)
+        mu, logvar = self.head(self.norm(feats)).chunk(2, dim=-1)
         # Bounded log-variance keeps exp() finite early in training.
         return mu, logvar.clamp(-10.0, 5.0)
 
@@ -62,25 +73,37 @@ class LAMDecoder(nn.Module):
         super().__init__()
         c0, c1, c2 = config.dec_channels
         self.down = nn.ModuleList([_conv(3, c0, 2), _conv(c0, c1, 2), _conv(c1, c2, 2)])
-        self.h, self.w = config.image_size // 8, 3 * config.image_size // 8
+        self.h, self.w = config.resolution // 8, 3 * config.resolution // 8
         self.zc = config.z_map_channels
         self.z_map = nn.Linear(config.z_dim, self.zc * self.h * self.w)
-        self.film = nn.Linear(config.z_dim, 2 * c2)
         self.mid = _conv(c2 + self.zc, c2)
         self.up = nn.ModuleList([_conv(c2 + c1, c1), _conv(c1 + c0, c0), _conv(c0 + 3, c0)])
+        # FiLM of every decoder level by z: the transition reaches each scale directly instead of only
+        # through the bottleneck, which the skip connections otherwise let the decoder bypass.
+        self.film = nn.ModuleList(nn.Linear(config.z_dim, 2 * c) for c in (c2, c1, c0, c0))
         self.out = nn.Conv2d(c0, 4, 1)
+        # z's pathways start at zero: at initialisation z carries appearance noise, and a decoder that
+        # already reacts to it first learns to suppress z (and the encoder to flatten it). From zero,
+        # the pathways grow only along the directions in which z helps the reconstruction.
+        for layer in (self.z_map, *self.film):
+            nn.init.zeros_(layer.weight)
 
     def forward(self, x_t: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
         e1 = self.down[0](x_t)
         e2 = self.down[1](e1)
         e3 = self.down[2](e2)
-        gamma, beta = self.film(z)[:, :, None, None].chunk(2, dim=1)
-        h = e3 * (1.0 + gamma) + beta
-        h = self.mid(torch.cat([h, self.z_map(z).view(-1, self.zc, self.h, self.w)], dim=1))
-        for skip, conv in zip((e2, e1, x_t), self.up, strict=True):
+        h = self.mid(torch.cat([e3, self.z_map(z).view(-1, self.zc, self.h, self.w)], dim=1))
+        h = _film(h, self.film[0](z))
+        for skip, conv, film in zip((e2, e1, x_t), self.up, self.film[1:], strict=True):
             h = conv(torch.cat([nnf.interpolate(h, size=skip.shape[-2:], mode="nearest"), skip], dim=1))
+            h = _film(h, film(z))
         out = self.out(h)
         return x_t + out[:, :3], torch.sigmoid(out[:, 3:])
+
+
+def _film(h: Tensor, params: Tensor) -> Tensor:
+    gamma, beta = params[:, :, None, None].chunk(2, dim=1)
+    return h * (1.0 + gamma) + beta
 
 
 class LatentActionModel(nn.Module):
@@ -89,10 +112,27 @@ class LatentActionModel(nn.Module):
         self.config = config
         self.encoder = LAMEncoder(config)
         self.decoder = LAMDecoder(config)
+        init_convs(self)
+
+    def frames(self, images: Tensor) -> Tensor:
+        """uint8 composites (B, S, 3S, 3) -> (B, 3, r, 3r) in [0, 1] at the LAM's resolution r."""
+        factor = self.config.image_size // self.config.resolution
+        x = to_unit(images)
+        return nnf.avg_pool2d(x, factor) if factor > 1 else x
+
+    def depth_target(self, depth: Tensor) -> Tensor:
+        """(B, S, 3S) depth in metres (0 = none) -> (B, 1, r, 3r) depth / depth_scale (0 = none)."""
+        cfg = self.config
+        factor = cfg.image_size // cfg.resolution
+        d = (depth / cfg.depth_scale).clamp(0.0, 1.0)[:, None]
+        valid = (depth > 0).to(d.dtype)[:, None]
+        # Average over the valid pixels of each window only, so missing depth does not pull it to 0.
+        num, den = nnf.avg_pool2d(d * valid, factor), nnf.avg_pool2d(valid, factor)
+        return torch.where(den > 0, num / den.clamp_min(1e-6), torch.zeros_like(num))
 
     def posterior(self, o_t: Tensor, o_t1: Tensor) -> tuple[Tensor, Tensor]:
         """uint8 composites (B, S, 3S, 3) -> posterior mean and log-variance, each (B, z_dim)."""
-        return self.encoder(to_unit(o_t), to_unit(o_t1))
+        return self.encoder(self.frames(o_t), self.frames(o_t1))
 
     @torch.no_grad()
     def encode_mean(self, o_t: Tensor, o_t1: Tensor) -> Tensor:
@@ -100,8 +140,8 @@ class LatentActionModel(nn.Module):
         return self.posterior(o_t, o_t1)[0]
 
     def decode(self, o_t: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
-        """o_t uint8 composite + z -> predicted o_t+1 (B, 3, S, 3S) in ~[0, 1] and depth / depth_scale."""
-        return self.decoder(to_unit(o_t), z)
+        """o_t uint8 composite + z -> predicted o_t+1 (B, 3, r, 3r) in ~[0, 1] and depth / depth_scale."""
+        return self.decoder(self.frames(o_t), z)
 
     def loss(
         self,
@@ -119,13 +159,12 @@ class LatentActionModel(nn.Module):
             depth_t1: optional (B, S, 3S) depth of o_t+1 in metres (0 = no depth); None skips the term.
         """
         cfg = self.config
-        mu, logvar = self.posterior(o_t, o_t1)
+        x_t, x_t1 = self.frames(o_t), self.frames(o_t1)
+        mu, logvar = self.encoder(x_t, x_t1)
         eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         z = mu + eps * (0.5 * logvar).exp()
-        rgb, depth = self.decode(o_t, z)
-        pred = composite_to_views(rgb)
-        target = composite_to_views(to_unit(o_t1))
-        prev = composite_to_views(to_unit(o_t))
+        rgb, depth = self.decoder(x_t, z)
+        pred, target, prev = composite_to_views(rgb), composite_to_views(x_t1), composite_to_views(x_t)
         terms = {
             "l1": masked_view_mean(l1(pred, target), present),
             "ssim": masked_view_mean(1.0 - ssim(pred, target), present),
@@ -139,10 +178,8 @@ class LatentActionModel(nn.Module):
             + cfg.beta * terms["kl"]
         )
         if depth_t1 is not None:
-            d_target = (depth_t1 / cfg.depth_scale).clamp(0.0, 1.0)[:, None]
-            terms["depth"] = masked_view_mean(
-                depth_l1(composite_to_views(depth), composite_to_views(d_target)), present
-            )
+            d_pred, d_target = composite_to_views(depth), composite_to_views(self.depth_target(depth_t1))
+            terms["depth"] = masked_view_mean(depth_l1(d_pred, d_target), present)
             total = total + cfg.depth_weight * terms["depth"]
         return total, terms
 
@@ -156,12 +193,12 @@ class LatentActionModel(nn.Module):
         """
         if o_t.shape[0] < 2:
             raise ValueError("reconstruction_gap needs a batch of at least 2 transitions")
-        mu, _ = self.posterior(o_t, o_t1)
-        target = composite_to_views(to_unit(o_t1))
-        prev = composite_to_views(to_unit(o_t))
+        x_t, x_t1 = self.frames(o_t), self.frames(o_t1)
+        mu, _ = self.encoder(x_t, x_t1)
+        target, prev = composite_to_views(x_t1), composite_to_views(x_t)
         out: dict[str, float] = {}
         for name, z in (("inferred", mu), ("zeroed", torch.zeros_like(mu)), ("shuffled", mu.roll(1, 0))):
-            pred = composite_to_views(self.decode(o_t, z)[0].clamp(0.0, 1.0))
+            pred = composite_to_views(self.decoder(x_t, z)[0].clamp(0.0, 1.0))
             out[f"{name}_l1"] = float(masked_view_mean(l1(pred, target), present))
             motion = motion_l1(pred, target, prev, self.config.motion_threshold)
             out[f"{name}_motion_l1"] = float(masked_view_mean(motion, present))

@@ -86,6 +86,19 @@ def compact(x: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     return x[:, keep], valid[:, keep]
 
 
+def init_convs(module: nn.Module) -> None:
+    """He-normal weights and zero biases for every Conv2d in `module`.
+
+    PyTorch's default conv init shrinks the signal by about 3x per layer, so after a 4-layer stem
+    the features barely depend on the input and early gradients are tiny; He init keeps the variance.
+    """
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
 def key_mask(valid: Tensor) -> Tensor:
     """(B, L_key) bool -> (B, 1, 1, L_key) attention mask."""
     return valid[:, None, None, :]
@@ -103,6 +116,34 @@ def additive_mask(mask: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
 def causal_mask(length: int, device: torch.device | None = None) -> Tensor:
     """(L, L) lower-triangular: position i attends to 0..i."""
     return torch.ones(length, length, dtype=torch.bool, device=device).tril()
+
+
+def sincos_1d(length: int, dim: int) -> Tensor:
+    """(length, dim) sin-cos position code with unit RMS (initialises learned position embeddings).
+
+    Position embeddings here start at the scale of the content they are added to: with the usual
+    0.02 init the order of words, or where in a view a token sits, is nearly invisible at first and
+    small models trained briefly never recover it.
+    """
+    half = dim // 2
+    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32) / half)
+    args = torch.arange(length, dtype=torch.float32)[:, None] * freqs[None]
+    return torch.cat([args.sin(), args.cos()], dim=1) * math.sqrt(2.0)
+
+
+def sincos_2d(grid: int, dim: int) -> Tensor:
+    """(grid*grid, dim) 2-D sin-cos position code (half the channels for rows, half for columns), unit RMS."""
+    quarter = dim // 4
+    freqs = torch.exp(-math.log(100.0) * torch.arange(quarter, dtype=torch.float32) / quarter)
+    coords = torch.arange(grid, dtype=torch.float32)
+    rows, cols = torch.meshgrid(coords, coords, indexing="ij")
+
+    def code(c: Tensor) -> Tensor:
+        args = c.reshape(-1, 1) * freqs[None] * math.pi / 2
+        return torch.cat([args.sin(), args.cos()], dim=1)
+
+    table = torch.cat([code(rows), code(cols)], dim=1)
+    return table / table.square().mean().sqrt()
 
 
 def timestep_embedding(t: Tensor, dim: int, max_period: float = 10_000.0) -> Tensor:

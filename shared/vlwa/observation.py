@@ -20,6 +20,7 @@ from torch import Tensor, nn
 
 from shared.views import VIEW_ORDER, composite, view_present
 from shared.vlwa.config import VisionConfig
+from shared.vlwa.layers import init_convs, sincos_2d
 
 NUM_VIEWS = len(VIEW_ORDER)
 
@@ -63,13 +64,21 @@ class VisionEncoder(nn.Module):
         layers: list[nn.Module] = []
         c_in = 3
         for c in config.channels:
-            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GELU()]
+            # GroupNorm over each view's feature maps: it removes what the whole view shares (table,
+            # background), so the few pixels of a small object make an O(1) difference to the tokens
+            # from the start instead of a 5% perturbation the expert first has to learn to amplify.
+            layers += [nn.Conv2d(c_in, c, 3, stride=2, padding=1), nn.GroupNorm(min(8, c), c), nn.GELU()]
             c_in = c
         self.stem = nn.Sequential(*layers)
+        init_convs(self.stem)
         self.proj = nn.Linear(c_in, config.dim)
-        # One learned embedding per (view, grid cell): tells the transformer which camera a token is from.
-        self.pos = nn.Parameter(torch.randn(NUM_VIEWS * config.tokens_per_view, config.dim) * 0.02)
         self.norm = nn.LayerNorm(config.dim)
+        # One learned embedding per (view, grid cell), added after the LayerNorm and initialised at unit
+        # scale: a 2-D sin-cos code of the cell plus a random code of the view. With the usual 0.02
+        # init, a token's position is a tiny fraction of its content and attention pooling cannot
+        # tell where an object is for a long time (measured: no progress in 300 steps; with this, fast).
+        table = sincos_2d(config.grid, config.dim)[None] + torch.randn(NUM_VIEWS, 1, config.dim) * 0.5
+        self.pos = nn.Parameter(table.reshape(NUM_VIEWS * config.tokens_per_view, config.dim))
 
     def forward(self, images: Tensor, present: Tensor) -> tuple[Tensor, Tensor]:
         cfg = self.config
@@ -83,7 +92,7 @@ class VisionEncoder(nn.Module):
         feats = nnf.adaptive_avg_pool2d(feats, cfg.grid).flatten(2).transpose(1, 2)  # (n, g*g, C)
         pos = self.pos.view(NUM_VIEWS, cfg.tokens_per_view, cfg.dim)[keep.nonzero()[:, 0] % NUM_VIEWS]
         tokens = feats.new_zeros(B * NUM_VIEWS, cfg.tokens_per_view, cfg.dim)
-        tokens[keep] = self.norm(self.proj(feats) + pos)
+        tokens[keep] = self.norm(self.proj(feats)) + pos
         valid = keep.view(B, NUM_VIEWS, 1).expand(B, NUM_VIEWS, cfg.tokens_per_view)
         return tokens.view(B, NUM_VIEWS * cfg.tokens_per_view, cfg.dim), valid.reshape(B, -1)
 

@@ -20,7 +20,7 @@ from tokenizers import Tokenizer, decoders, models, normalizers, pre_tokenizers,
 from torch import Tensor, nn
 
 from shared.vlwa.config import TextConfig
-from shared.vlwa.layers import Block, key_mask
+from shared.vlwa.layers import Block, key_mask, sincos_1d
 
 PAD, BOS, EOS = "[PAD]", "[BOS]", "[EOS]"
 PAD_ID, BOS_ID, EOS_ID = 0, 1, 2
@@ -118,7 +118,7 @@ class TextEncoder(nn.Module):
         super().__init__()
         self.config = config
         self.embed = nn.Embedding(config.vocab_size, config.dim)
-        self.pos = nn.Parameter(torch.randn(config.max_len, config.dim) * 0.02)
+        self.pos = nn.Parameter(sincos_1d(config.max_len, config.dim))
         self.blocks = nn.ModuleList(Block(config.dim, config.heads) for _ in range(config.layers))
 
     def forward(self, ids: Tensor, valid: Tensor) -> Tensor:

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from shared.canonical import CANONICAL_DIM
 from shared.vlwa.config import DecoderConfig, VLMConfig
-from shared.vlwa.layers import Block, PrefixKV, causal_mask, compact, key_mask
+from shared.vlwa.layers import Block, PrefixKV, causal_mask, compact, key_mask, sincos_1d
 from shared.vlwa.observation import Observation, VisionEncoder
 from shared.vlwa.text import BOS_ID, EOS_ID, PAD_ID, TextEncoder
 
@@ -32,7 +32,7 @@ class TokenDecoder(nn.Module):
         self.config = config
         d = config.dim
         self.embed = nn.Embedding(config.vocab_size, d)
-        self.pos = nn.Parameter(torch.randn(config.max_len, d) * 0.02)
+        self.pos = nn.Parameter(sincos_1d(config.max_len, d))
         self.memory_proj = nn.Linear(memory_dim, d) if memory_dim != d else nn.Identity()
         self.memory_kv = nn.ModuleList(PrefixKV(d, config.heads) for _ in range(config.layers))
         self.blocks = nn.ModuleList(Block(d, config.heads) for _ in range(config.layers))

@@ -24,8 +24,15 @@ import torch
 from torch import Tensor, nn
 
 from shared.vlwa.config import WMConfig
-from shared.vlwa.flow import euler_integrate, interpolate, sample_tau, target_velocity, video_fm_loss
-from shared.vlwa.layers import Block, TimeEmbedding
+from shared.vlwa.flow import (
+    euler_integrate,
+    interpolate,
+    sample_tau,
+    target_velocity,
+    velocity_from_clean,
+    video_fm_loss,
+)
+from shared.vlwa.layers import Block, TimeEmbedding, sincos_1d
 from shared.vlwa.observation import NUM_VIEWS, Observation, VisionEncoder
 from shared.vlwa.text import BOS_ID, TextEncoder
 
@@ -88,7 +95,9 @@ class LACWM(nn.Module):
         self.text = TextEncoder(config.text)
         self.type_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # text, frame 0, future
         self.future_in = nn.Linear(config.future_token_dim, d)
-        self.future_pos = nn.Parameter(torch.randn(config.horizon, config.future_tokens_per_frame, d) * 0.02)
+        self.future_pos = nn.Parameter(
+            sincos_1d(config.horizon * config.future_tokens_per_frame, d).view(config.horizon, -1, d)
+        )
         self.time = TimeEmbedding(d)
         self.latent_in = nn.Linear(config.z_dim, d) if config.latent_conditioning else None
         self.null_latent = nn.Parameter(torch.zeros(d))
@@ -161,8 +170,9 @@ class LACWM(nn.Module):
         mask = self._block_mask(ids, torch.cat([prefix_valid, fut_valid], 1))
         for block in self.blocks:
             x = block(x, mask)
-        out = self.future_out(self.out_norm(x[:, prefix.shape[1] :]))
-        return out.view(B, K, Nf, cfg.future_token_dim)
+        # The network estimates the clean future latents; the velocity follows (`flow.velocity_from_clean`).
+        y_hat = self.future_out(self.out_norm(x[:, prefix.shape[1] :])).view(B, K, Nf, cfg.future_token_dim)
+        return velocity_from_clean(y_hat, x_tau, tau)
 
     def loss(
         self,

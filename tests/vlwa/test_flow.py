@@ -7,11 +7,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from shared.vlwa.flow import (
+    MIN_GAP,
     euler_integrate,
     interpolate,
     masked_fm_loss,
     target_velocity,
     temporal_difference,
+    velocity_from_clean,
     video_fm_loss,
 )
 
@@ -90,3 +92,13 @@ def test_euler_is_exact_for_constant_velocity(steps: int, slope: float) -> None:
     x0 = torch.randn(2, 3)
     out = euler_integrate(lambda x, tau: torch.full_like(x, slope), x0, steps)
     assert torch.allclose(out, x0 + slope, atol=1e-5)
+
+
+def test_velocity_from_the_exact_clean_sample_is_the_target_velocity() -> None:
+    eps, y = torch.randn(4, 6, 3), torch.randn(4, 6, 3)
+    tau = torch.tensor([0.0, 0.3, 0.7, 0.94])
+    x = interpolate(eps, y, tau)
+    assert torch.allclose(velocity_from_clean(y, x, tau), target_velocity(eps, y), atol=1e-5)
+    # Near tau = 1 the divisor is bounded, so a wrong estimate cannot blow up.
+    v = velocity_from_clean(y + 1.0, x, torch.full((4,), 1.0))
+    assert v.abs().max() <= (y + 1.0 - x).abs().max() / MIN_GAP + 1e-4

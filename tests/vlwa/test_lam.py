@@ -44,7 +44,7 @@ def test_shapes_and_loss_terms() -> None:
     mu, logvar = lam.posterior(o_t, o_t1)
     assert mu.shape == logvar.shape == (2, 16)
     rgb, depth = lam.decode(o_t, mu)
-    assert rgb.shape == (2, 3, 64, 192) and depth.shape == (2, 1, 64, 192)
+    assert rgb.shape == (2, 3, 32, 96) and depth.shape == (2, 1, 32, 96)  # LAMConfig.resolution
     present = torch.tensor([[True, False, True]] * 2)
     total, terms = lam.loss(
         o_t, o_t1, present, depth_t1=torch.rand(2, 64, 192), generator=torch.Generator().manual_seed(1)
@@ -62,6 +62,19 @@ def test_shapes_and_loss_terms() -> None:
         + cfg.depth_weight * terms["depth"]
     )
     assert torch.allclose(total, expected)
+
+
+def test_depth_target_averages_valid_pixels_only() -> None:
+    lam = LatentActionModel(LAMConfig())
+    depth = torch.zeros(1, 64, 192)
+    depth[0, 0, 0] = 1.0  # one valid pixel in the first 2x2 window, three missing
+    depth[0, 0, 2:4] = 0.5
+    depth[0, 1, 2:4] = 0.5
+    d = lam.depth_target(depth)
+    assert d.shape == (1, 1, 32, 96)
+    assert d[0, 0, 0, 0] == 1.0 / lam.config.depth_scale
+    assert d[0, 0, 0, 1] == 0.5 / lam.config.depth_scale
+    assert d[0, 0, 1:].eq(0).all()  # no depth stays "no depth"
 
 
 def test_encode_mean_is_the_deterministic_posterior_mean() -> None:
