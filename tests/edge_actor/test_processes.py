@@ -248,10 +248,19 @@ def test_the_residual_starts_at_zero_learns_reaches_inference_and_refreshes_afte
         replay_episode(client, world.session, demos[0], "ep-after")
         st = until(lambda: (s := http.get("/status").json())["warmup_left"] == 0 and s, 120, "warm-up done")
         until(lambda: http.get("/status").json()["actor_updates"] > actor_updates, 60, "actor resumed")
-        v = until(
-            lambda: (a := world.inference_version()["residual_adapters"][EDGE])["trained_against"] == 1 and a, 120,
-            "an adapter trained against v1",
-        )  # fmt: skip
+        # Publishing needs publish_every actor updates, and each rollout row buys only utd_ratio updates: keep
+        # feeding episodes, as a running robot would, until an adapter trained against v1 comes out.
+        v = None
+        for i in range(8):
+            try:
+                v = until(
+                    lambda: (a := world.inference_version()["residual_adapters"][EDGE])["trained_against"] == 1 and a,
+                    30, "an adapter trained against v1",
+                )  # fmt: skip
+                break
+            except AssertionError:
+                replay_episode(client, world.session, demos[i % 2], f"ep-after-{i}")
+        assert v is not None, "no adapter trained against v1 after 8 more episodes"
         assert v["version"] > later.residual_version
         edge.stop()
         log = edge.log_path.read_text()
