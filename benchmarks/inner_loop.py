@@ -239,7 +239,7 @@ def main() -> None:
             "TANDEM_EDGE_PORT": str(edge_port),
             "TANDEM_EDGE_DATA_DIR": str(out / "edge"),
             "TANDEM_EDGE_INFERENCE_URL": inf_url,
-            "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts / WORKER),
+            "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts),
             "TANDEM_EDGE_DEMOS_DIR": str(demos),
             "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
             "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),

@@ -174,7 +174,7 @@ def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         edge_env = {
             **common, "TANDEM_REDIS_URL": redis_server.url, "TANDEM_OPERATOR_TOKEN": OPERATOR,
             "TANDEM_EDGE_NODE_ID": EDGE, "TANDEM_EDGE_PORT": str(edge_port), "TANDEM_EDGE_DATA_DIR": str(tmp / "edge"),
-            "TANDEM_EDGE_INFERENCE_URL": inf_url, "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts / WORKER),
+            "TANDEM_EDGE_INFERENCE_URL": inf_url, "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts),
             "TANDEM_EDGE_HEARTBEAT_INTERVAL_S": "0.5",
         }  # fmt: skip
         edge = ServiceProcess("services.edge_actor", env=edge_env, log_path=logs / "edge.log").start()

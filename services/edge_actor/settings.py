@@ -27,8 +27,8 @@ class EdgeSettings(BaseSettings):
     inference_url: str = Field("http://127.0.0.1:8000", description="inference service (labels demos, relabels)")
     recordings_dir: Path | None = Field(
         None,
-        description="where the rollout workers' MCAP recordings appear (a shared volume): relabelling after a "
-        "VLWA sync and forwarding need it",
+        description="the rollout workers' data_dir (a shared volume): a transition's or summary's recording "
+        "(<worker>/<episode>.mcap) is found under it; relabelling after a VLWA sync and forwarding need it",
     )
     demos_dir: Path | None = Field(None, description="post-training demonstrations (MCAP) loaded into the prior buffer")
     demo_stride: int = Field(8, ge=1, le=256, description="demonstration steps per transition (the executed prefix)")

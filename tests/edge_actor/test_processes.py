@@ -339,7 +339,7 @@ def test_a_real_rollout_worker_feeds_the_edge_and_its_simulated_operator_takes_o
     rollouts = tmp_path / "rollouts"
     stream = redis.Redis.from_url(world.redis.url)
     stream.delete(STREAM, "tandem:episodes:forwarded")
-    edge, http = world.edge(tmp_path / "edge", "edge-c", recordings_dir=str(rollouts / "sim-0"))
+    edge, http = world.edge(tmp_path / "edge", "edge-c", recordings_dir=str(rollouts))
     worker = ServiceProcess(
         "services.sim_env",
         [
@@ -373,7 +373,7 @@ def test_a_real_rollout_worker_feeds_the_edge_and_its_simulated_operator_takes_o
         assert ("takeover", "sim-operator", "sim-0.0") in kinds
         entry = until(lambda: stream.xrange(STREAM), 30, "the forwarded episode")
         episode = parse_entry(entry[0][1])
-        assert episode.mcap == (rollouts / "sim-0" / record["summary"]["recording"]).read_bytes()
+        assert episode.mcap == (rollouts / record["summary"]["recording"]).read_bytes()
         assert [s.model_dump() for s in episode.segments] == record["segments"]
     finally:
         worker.stop()

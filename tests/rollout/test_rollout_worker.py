@@ -91,7 +91,7 @@ def test_transitions_and_summaries_flow_to_the_edge(stack: Stack, make_edge: Mak
         assert summary.complete and summary.steps == 20 and summary.recording == ts[0].obs_ref.recording
         assert summary.success == (summary.task_score == 100.0)
 
-        ep = read_episode(tmp_path / "sim-flow" / summary.recording, images=False)
+        ep = read_episode(tmp_path / summary.recording, images=False)  # relative to the data_dir
         assert ep.complete and ep.num_steps == 20 and not ep.missing_channels and not ep.issues
         rl = ep.extras["rl"]
         assert rl["decision"].tolist() == [0] * 8 + [1] * 8 + [2] * 4
@@ -152,7 +152,7 @@ def test_operator_takeover_corrections_release_and_estop(stack: Stack, make_edge
     wait_until(lambda: any(not e.complete for e in edge.episodes), 30, "the cut-short summary")
     cut = next(e for e in edge.episodes if not e.complete)
     assert not cut.success and cut.interventions == 1 and cut.intervention_steps == 5
-    ep = read_episode(tmp_path / "sim-op" / cut.recording, images=False)
+    ep = read_episode(tmp_path / cut.recording, images=False)
     assert ep.status == "incomplete" and ep.extras["rl"]["intervention"].sum() == 5
     assert ep.extras["rl"]["operator"].count("alice") == 5
 

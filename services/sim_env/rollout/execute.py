@@ -127,7 +127,7 @@ def execute(slot: EnvSlot, run: EpisodeRun, mode: Mode, response: ActResponse, s
     end: End | None = "terminated" if last.terminated else ("truncated" if last.truncated else None)
     transition = Transition(
         edge_id=cfg.edge_id, env_id=slot.env_id, episode_id=run.episode_id, step=run.decisions, task=slot.task,
-        embodiment=cfg.embodiment, obs_ref=ObsRef(recording=run.recorder.path.name, step=first_t),
+        embodiment=cfg.embodiment, obs_ref=ObsRef(recording=run.recording, step=first_t),
         state=start.state, embedding=start.embedding, reference_action=start.reference_action,
         executed_action=np.stack(rows), residual=residual, intervention=mode != "policy",
         reward=decision_reward(cfg.reward, rewards, bool(last.info["success"])), done=end is not None,

@@ -61,6 +61,9 @@ class EpisodeRun:
     seed: int
     recorder: EpisodeRecorder
     started_at: datetime
+    recording: str
+    """the recording's path relative to the workers' data_dir (``<node_id>/<episode_id>.mcap``): the name
+    transitions and summaries carry, resolved by an edge whose recordings_dir is that data_dir"""
     queue: TransitionQueue = field(default_factory=TransitionQueue)
     decisions: int = 0
     interventions: int = 0
@@ -169,8 +172,9 @@ class EnvSlot:
             info={"edge_id": cfg.edge_id, "env_id": self.env_id, "episode_id": episode_id, "node_id": cfg.node_id,
                   "chunk_steps": cfg.chunk_steps, "reward": cfg.reward},
         )  # fmt: skip
-        provisional = self._summary(episode_id, seed, recording.name, started, steps=0, complete=False)
-        run = EpisodeRun(episode_id, seed, EpisodeRecorder(recording, meta, provisional), started)
+        ref = f"{cfg.node_id}/{recording.name}"
+        provisional = self._summary(episode_id, seed, ref, started, steps=0, complete=False)
+        run = EpisodeRun(episode_id, seed, EpisodeRecorder(recording, meta, provisional), started, ref)
         if self.operator is not None:
             self.operator.new_episode()
         end = "cut"
@@ -257,7 +261,7 @@ class EnvSlot:
         if not complete:
             run.queue.drop()
         summary = self._summary(
-            run.episode_id, run.seed, run.recorder.path.name, run.started_at, steps=run.recorder.num_steps,
+            run.episode_id, run.seed, run.recording, run.started_at, steps=run.recorder.num_steps,
             complete=complete, success=success, task_score=float(info["task_score"]),
             interventions=run.interventions, intervention_steps=run.intervention_steps,
             model_version=run.model_version, residual_version=run.residual_version,
