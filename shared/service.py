@@ -30,3 +30,5 @@ def configure_logging(level: str = "INFO") -> None:
         stream=sys.stderr,
         force=True,
     )
+    # One line per HTTP request drowns a service's own log (the edge calls /act many times a second).
+    logging.getLogger("httpx").setLevel(max(logging.WARNING, logging.getLogger().level))
