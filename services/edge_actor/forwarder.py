@@ -144,10 +144,18 @@ class Forwarder:
 
     @property
     def pending(self) -> int:
-        return len(self._items())
+        return sum(1 for _ in self.outbox.glob("*.json"))
 
     def _items(self) -> list[Path]:
-        return sorted(self.outbox.glob("*.json"), key=lambda p: p.stat().st_mtime_ns)
+        """Outbox items, oldest first. The sender deletes items concurrently: one gone between the listing
+        and its stat is left out (it has been sent)."""
+        stamped = []
+        for path in self.outbox.glob("*.json"):
+            try:
+                stamped.append((path.stat().st_mtime_ns, path))
+            except FileNotFoundError:
+                continue
+        return [path for _, path in sorted(stamped)]
 
     # ----- sender thread -------------------------------------------------------------------------
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -110,3 +111,29 @@ def test_segments_are_runs_of_consecutive_intervention_decisions(transition: Cal
         InterventionSegment(start_step=32, end_step=40, decisions=1),
     ]
     assert tracker.pop("ep-s") == []
+
+
+def test_counting_the_outbox_while_the_sender_empties_it_never_fails(
+    client: redis.Redis, tmp_path: Path, summary: Callable[..., EpisodeSummary]
+) -> None:
+    # /status counts the outbox while the sender thread deletes what it sent (a 500 in `make up` once).
+    fwd = Forwarder(client, tmp_path / "outbox", tmp_path, recording_wait_s=3600)
+    for i in range(300):
+        (tmp_path / f"ep-{i}.mcap").write_bytes(b"rec")
+        assert fwd.submit(summary(f"ep-{i}", success=True, recording=f"ep-{i}.mcap"), True, [])
+    counts: list[int] = []
+    errors: list[BaseException] = []
+
+    def count() -> None:
+        try:
+            while fwd.pending:
+                counts.append(len(fwd._items()))
+        except BaseException as exc:
+            errors.append(exc)
+
+    counter = threading.Thread(target=count)
+    counter.start()
+    assert fwd.flush() == 300
+    counter.join(timeout=30)
+    assert not errors and fwd.pending == 0 and client.xlen(STREAM) == 300
+    assert counts == sorted(counts, reverse=True)  # the outbox only ever shrinks
