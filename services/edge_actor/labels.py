@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 import zlib
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,10 +49,15 @@ def label_seed(recording: str, step: int) -> int:
 class Labeler:
     """Labels recorded steps with the VLWA the inference service serves."""
 
-    def __init__(self, client: InferenceClient, client_id: str, *, wait_for_version_s: float = 120.0) -> None:
+    def __init__(
+        self, client: InferenceClient, client_id: str, *, wait_for_version_s: float = 120.0, concurrency: int = 8
+    ) -> None:
         self.client = client
         self.client_id = client_id
         self.wait_for_version_s = wait_for_version_s
+        # Requests in flight at once: the service batches concurrent requests, so relabelling a buffer
+        # after a VLWA sync runs at batch throughput instead of one round trip per step.
+        self.concurrency = concurrency
 
     def label(self, ep: Episode, steps: Iterable[int], *, version: int | None = None) -> dict[int, Label]:
         """Labels for `steps` of `ep` (read with images) by VLWA `version` (None: whatever serves); raises
@@ -61,12 +67,14 @@ class Labeler:
         missing = [v for v in emb.views if v not in ep.images]
         if missing:
             raise ValueError(f"{ep.path}: recording lacks the images of views {missing} (read it with images=True)")
-        out: dict[int, Label] = {}
-        for t in sorted(set(steps)):
+        wanted = sorted(set(steps))
+        for t in wanted:
             if not 0 <= t < ep.num_steps:
                 raise ValueError(f"{ep.path}: step {t} outside [0, {ep.num_steps})")
-            out[t] = self._label_step(ep, t, version)
-        return out
+        if self.concurrency <= 1 or len(wanted) <= 1:
+            return {t: self._label_step(ep, t, version) for t in wanted}
+        with ThreadPoolExecutor(min(self.concurrency, len(wanted)), thread_name_prefix="label") as pool:
+            return dict(zip(wanted, pool.map(lambda t: self._label_step(ep, t, version), wanted), strict=True))
 
     def _label_step(self, ep: Episode, t: int, version: int | None) -> Label:
         emb = get_embodiment(ep.meta.embodiment)
