@@ -34,8 +34,13 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix .
 	$(PY) -m ruff format .
 
+# The benchmarks that need nothing but this checkout; inner_loop.py and sync_stability.py take a trained
+# checkpoint (`make up` leaves one in var/checkpoints/starter), stage1.py trains (see docs/training.md), and
+# `make experiment` runs the RL comparison.
+BENCHES ?= policy_forward sim_throughput curation_screen act_latency act_load weight_sync rollout_recovery
+
 bench: $(STAMP)
-	@for script in benchmarks/*.py; do echo "== $$script"; $(PY) $$script || exit 1; done
+	@for name in $(BENCHES); do echo "== benchmarks/$$name.py"; $(PY) benchmarks/$$name.py || exit 1; done
 
 experiment: $(STAMP)
 	$(PY) -m deploy.experiment $(ARGS)

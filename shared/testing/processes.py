@@ -75,6 +75,11 @@ class ServiceProcess:
         """SIGKILL, as a crash would."""
         self._send(signal.SIGKILL)
 
+    def interrupt(self, timeout_s: float = 30.0) -> int | None:
+        """SIGINT (Ctrl-C), then SIGKILL if it does not exit in time. Returns the exit code."""
+        self._send(signal.SIGINT, timeout_s)
+        return self.returncode
+
     def stop(self, timeout_s: float = 15.0) -> int | None:
         """SIGTERM, then SIGKILL if it does not exit in time. Returns the exit code."""
         self._send(signal.SIGTERM, timeout_s)
