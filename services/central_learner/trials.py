@@ -1,11 +1,9 @@
-"""Closed-loop evaluation of a policy checkpoint: trials in simulation on held-out variation seeds.
+"""Closed-loop evaluation of a policy checkpoint for the outer loop: trials on held-out variation seeds.
 
-Each trial resets the environment with ``variation_seed = seed``, then asks the policy for a chunk and
-plays its first `chunk_steps` steps (`services.sim_env.execute_chunk`) until the episode terminates
-(every subtask done) or truncates (the step limit). The policy's noise is seeded by the trial's seed,
-so the same checkpoint on the same seeds gives the same scores. This is the outer loop's own
-evaluation; the evaluation harness (`services.central_learner.evaluate`) can replace it through
-`OuterLoop(evaluate=...)`.
+A thin adapter from the service's `EvaluationConfig` to the benchmark harness's trial
+(`evaluation.trials.run_trial` with a `PolicyController`): the environment is reset with
+``variation_seed = seed`` and the policy's noise is seeded by the seed, so the same checkpoint on the
+same seeds gives the same scores, and the outer loop's numbers are the harness's numbers.
 """
 
 from __future__ import annotations
@@ -15,10 +13,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from services.central_learner.evaluation.trials import PolicyController, run_trial
 from services.central_learner.settings import EvaluationConfig
-from shared.embodiments import get_embodiment
 from shared.vlwa import VLWAPolicy
 
 log = logging.getLogger(__name__)
@@ -31,31 +28,21 @@ class SimEvaluate:
         self.config = config
 
     def __call__(self, policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
-        from services.sim_env import execute_chunk, make_env
+        from services.sim_env import make_env
 
         cfg = self.config
         if not seeds:
             raise ValueError("evaluation: no seeds")
-        policy = VLWAPolicy.load(policy_dir)
-        emb = get_embodiment(cfg.embodiment)
-        steps = min(cfg.chunk_steps, policy.config.expert.horizon)
+        controller = PolicyController(VLWAPolicy.load(policy_dir))
         env = make_env(cfg.embodiment, cfg.task, cfg.split, image_size=cfg.image_size, max_steps=cfg.max_steps)
-        successes, scores = [], []
         try:
-            for seed in seeds:
-                obs, info = env.reset(options={"variation_seed": seed})
-                generator = torch.Generator().manual_seed(seed)
-                done = False
-                while not done:
-                    views = {v: obs[v] for v in emb.views}
-                    chunk = policy.act(views, obs["instruction"], obs["state"], emb.name, generator=generator)
-                    last = execute_chunk(env, chunk.canonical, steps)[-1]
-                    obs, info = last.obs, last.info
-                    done = last.terminated or last.truncated
-                successes.append(bool(info["success"]))
-                scores.append(float(info["task_score"]))
+            results = [run_trial(env, controller, int(seed), cfg.chunk_steps).result for seed in seeds]
         finally:
             env.close()
-        result = {"success_rate": float(np.mean(successes)), "task_score": float(np.mean(scores)), "trials": len(seeds)}
-        log.info("evaluated %s on %d seeds: %s", policy_dir.name, len(seeds), result)
-        return result
+        scores = {
+            "success_rate": float(np.mean([r.success for r in results])),
+            "task_score": float(np.mean([r.score for r in results])),
+            "trials": float(len(results)),
+        }
+        log.info("evaluated %s on %d seeds: %s", policy_dir.name, len(seeds), scores)
+        return scores

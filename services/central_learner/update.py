@@ -1,7 +1,8 @@
 """One VLWA update of the outer loop: the stage-3 objective on a drawn `TrainingSet`, data-parallel.
 
 `VLWAPolicy.loss` is the stage-2/3 objective (flow matching + FAST + VQA, each on the samples that
-carry it; the LAC-WM stays frozen). Each rank builds the samples of its shard of the set, precomputes
+carry it; the LAC-WM stays frozen). Each rank builds the samples of its shard of the set (with stage 3's
+sample builder, `training.samples.chunk_sample`), precomputes
 the frozen world-model features once, and runs `steps` AdamW steps on `batch_size / world_size` samples
 per step. Under DistributedDataParallel the gradients are averaged across ranks before every step, so
 every rank applies the same update to the same weights (rank 0's, broadcast when DDP wraps the model).
@@ -24,38 +25,21 @@ from torch import Tensor, nn
 
 from services.central_learner.dataset import SampleRef
 from services.central_learner.settings import FinetuneConfig
-from shared.embodiments import get_embodiment
+from services.central_learner.training.samples import chunk_sample
 from shared.recording import Episode, read_episode
 from shared.vlwa import PolicyBatch, TrainSample, VLWAPolicy
-from shared.vlwa.observation import Observation, observation_arrays
-
-
-def train_sample(policy: VLWAPolicy, ep: Episode, t: int) -> TrainSample:
-    """The action-chunk sample at step `t`: views, instruction and state at t, the next H actions as the
-    target (the last action repeated past the end, and masked there)."""
-    if not 0 <= t < ep.num_steps:
-        raise ValueError(f"{ep.path}: step {t} outside [0, {ep.num_steps})")
-    emb = get_embodiment(ep.meta.embodiment)
-    H = policy.config.expert.horizon
-    idx = np.minimum(np.arange(t, t + H), ep.num_steps - 1)
-    action, mask = policy.action_space.chunk(
-        emb, ep.action[idx], ep.state[t], ep.cam_world["head"][t], ep.action_cam_world[idx]
-    )
-    mask = mask.copy()
-    mask[np.arange(t, t + H) >= ep.num_steps] = 0.0
-    views = {v: ep.images[v][t] for v in emb.views}
-    image, present = observation_arrays(views, policy.config.vlm.vision.image_size)
-    return TrainSample(image, present, ep.language, emb.name, ep.state[t], action, mask)
+from shared.vlwa.observation import Observation
 
 
 def build_samples(policy: VLWAPolicy, refs: Sequence[SampleRef]) -> list[TrainSample]:
     """Samples for `refs`, reading each episode file once."""
+    H, S = policy.config.expert.horizon, policy.config.vlm.vision.image_size
     episodes: dict[str, Episode] = {}
     out = []
     for ref in refs:
         if ref.path not in episodes:
             episodes[ref.path] = read_episode(Path(ref.path), images=True, depth=False)
-        out.append(train_sample(policy, episodes[ref.path], ref.step))
+        out.append(chunk_sample(policy.action_space, episodes[ref.path], ref.step, H, S))
     return out
 
 
