@@ -152,9 +152,8 @@ def services(net: Network) -> tuple[Service, ...]:
             },
             depends_on=("edge-actor",),
             replicas=SIM_REPLICAS,
-            replica_env=tuple(
-                {"TANDEM_SIM_NODE_ID": f"sim-{i}", "TANDEM_SIM_SEED": str(1000 * i)} for i in range(SIM_REPLICAS)
-            ),
+            # Seeds derive from the node id; compose replicas default to sim-<hostname>.
+            replica_env=tuple({"TANDEM_SIM_NODE_ID": f"sim-{i}"} for i in range(SIM_REPLICAS)),
         ),
     )
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+import socket
+import zlib
 from pathlib import Path
 
 from pydantic import Field, model_validator
@@ -38,12 +41,21 @@ class OperatorSettings(BaseSettings):
     http_timeout_s: float = Field(2.0, gt=0, description="timeout of one operator API call")
 
 
+def default_node_id() -> str:
+    """``sim-<hostname>``: distinct per container, so compose replicas of one service never share an id."""
+    host = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname())[:100]
+    return f"sim-{host or '0'}"
+
+
 class SimSettings(BaseSettings):
     """MuJoCo rollout workers: call POST /act, execute chunks, stream transitions to their edge actor."""
 
     model_config = SettingsConfigDict(env_prefix="TANDEM_SIM_", extra="ignore")
 
-    node_id: str = Field("sim-0", description="this worker process's id (its envs are <node_id>.<i>)")
+    node_id: str = Field(
+        default_factory=default_node_id, description="this worker process's id (its envs are <node_id>.<i>); "
+        "default sim-<hostname>",
+    )  # fmt: skip
     edge_id: str = Field("edge-0", description="the edge actor this worker feeds (also its residual adapter's name)")
     inference_url: str = Field("http://127.0.0.1:8000", description="base URL of the inference service")
     data_dir: Path = Field(Path("var/sim"), description="episode recordings (MCAP), under <data_dir>/<node_id>/")
@@ -52,7 +64,10 @@ class SimSettings(BaseSettings):
     tasks: list[str] = Field(["cube_in_bin"], description="tasks; env i runs tasks[i % n]")
     split: str = Field("seen", description="variation split: seen, stg (positions beyond training), ocag, big")
     num_envs: int = Field(1, ge=1, le=64, description="environments in this process (one thread each)")
-    seed: int = Field(0, ge=0, description="base seed of the episodes' variations")
+    seed: int | None = Field(
+        None, ge=0, description="base seed of the episodes' variations (default: derived from node_id, so two "
+        "workers never replay the same scenes)",
+    )  # fmt: skip
     image_size: int = Field(64, ge=8, description="camera image side (must match the served policy)")
     chunk_steps: int = Field(8, ge=1, description="K: steps of each policy chunk that are executed")
     max_steps: int | None = Field(None, ge=1, description="env steps per episode (default: the task's limit)")
@@ -89,3 +104,8 @@ class SimSettings(BaseSettings):
         if not self.tasks:
             raise ValueError("tasks: give at least one task")
         return self
+
+    @property
+    def base_seed(self) -> int:
+        """`seed`, or one derived from `node_id` when unset."""
+        return self.seed if self.seed is not None else zlib.crc32(self.node_id.encode()) & 0x7FFFFFFF

@@ -87,6 +87,18 @@ def test_episode_seeds_are_distinct() -> None:
 # ---- stages ------------------------------------------------------------------------------------------
 
 
+def test_replicas_get_distinct_ids_and_seeds_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Compose replicas share one environment: the hostname and a seed derived from the id tell them apart.
+    monkeypatch.delenv("TANDEM_SIM_NODE_ID", raising=False)
+    monkeypatch.delenv("TANDEM_SIM_SEED", raising=False)
+    a = SimSettings()
+    monkeypatch.setattr("socket.gethostname", lambda: "3f2a.c0ntainer")
+    b = SimSettings()
+    assert a.node_id.startswith("sim-") and b.node_id == "sim-3f2a-c0ntainer"  # no dot: env ids are <node>.<i>
+    assert a.base_seed != b.base_seed and SimSettings(node_id="x", seed=7).base_seed == 7
+    assert SimSettings(node_id=b.node_id).base_seed == b.base_seed  # stable across restarts
+
+
 @pytest.mark.parametrize("task", sorted(TASK_STAGES))
 def test_stages_match_the_tasks_expert_plan(task: str) -> None:
     spec = TASKS[task]

@@ -157,7 +157,7 @@ class EnvSlot:
 
     def _episode(self) -> None:
         env, cfg = self.env, self.cfg
-        seed = episode_seed(cfg.seed, self.index, self._n)
+        seed = episode_seed(cfg.base_seed, self.index, self._n)
         _, info = env.reset(seed=seed)
         self.views = present_views(info)
         episode_id = f"{self.env_id}-{self._n:06d}-{seed:x}"
