@@ -82,7 +82,8 @@ def main() -> None:
         ).start()  # fmt: skip
         try:
             wait(lambda: len(arrivals) >= args.envs, 120, "first transitions")
-            t0, s0 = time.monotonic(), dict(beats[-1].stats)
+            # The last heartbeat may predate the first decision, and a counter appears only once counted.
+            t0, s0 = time.monotonic(), {"decisions": 0.0, "steps": 0.0, **beats[-1].stats}
             time.sleep(args.seconds)  # the measurement window itself
             t1, s1 = time.monotonic(), dict(beats[-1].stats)
             dt = t1 - t0
