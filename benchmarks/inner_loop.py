@@ -22,11 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import subprocess
-import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -34,38 +30,14 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import httpx
 import numpy as np
 from tqdm import tqdm
 
-from services.sim_env import execute_chunk, make_env
-from services.sim_env.rollout.stages import current_phase
-from shared import keys
-from shared.inference_client import InferenceClient
+from deploy.evaluation import Evaluation, Evaluator, eval_seeds
 from shared.schemas.transition import EpisodeSummary
-from shared.settings import ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
-from shared.testing.stack import start_router
-from shared.transport import Subscription, open_session
+from shared.testing.rl_stack import RLStack, generate_demos
 from shared.vlwa.checkpoint import read_manifest
 from shared.vlwa.config import PolicyConfig, from_dict
-
-EDGE, WORKER = "edge-0", "sim-0"
-TOKEN = "inner-loop-benchmark-token"
-KEY = "inner-loop-benchmark-key"
-EVAL_SEED0 = 1_000_000
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 @dataclass(frozen=True)
@@ -73,91 +45,8 @@ class EvalPoint:
     episodes: int
     """training episodes done when this evaluation ran"""
     policy: str
-    successes: int
-    n: int
-    mean_score: float
-    adapter_version: int | None
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.n if self.n else 0.0
-
-
-class Evaluator:
-    """Episodes without an operator, in this process: POST /act (mode eval), execute K steps, repeat."""
-
-    def __init__(self, url: str, task: str, split: str, *, chunk_steps: int, gate: list[str], image_size: int) -> None:
-        self.env = make_env("arm7", task, split, image_size=image_size)
-        self.client = InferenceClient(url, timeout_s=60.0, retry_for_s=120.0)
-        self.chunk_steps = chunk_steps
-        self.gate = set(gate)
-
-    def run(self, seeds: list[int], adapter: str | None, episodes_done: int, label: str) -> EvalPoint:
-        successes, scores, version = 0, [], None
-        emb = self.env.embodiment
-        for seed in tqdm(seeds, desc=f"eval {label} @ {episodes_done}", leave=False):
-            obs, info = self.env.reset(options={"variation_seed": seed})
-            decision = 0
-            while True:
-                resp = self.client.act(
-                    embodiment=emb.name, instruction=obs["instruction"], state=obs["state"],
-                    views={v: obs[v] for v in emb.views}, mode="eval", residual_adapter=adapter,
-                    seed=(seed * 1000 + decision) % (2**31 - 1), client_id="inner-loop-eval",
-                )  # fmt: skip
-                version = resp.residual_version if resp.residual_version is not None else version
-                gated = "*" in self.gate or current_phase(self.env) in self.gate
-                chunk = resp.canonical if gated or resp.base_canonical is None else resp.base_canonical
-                results = execute_chunk(self.env, chunk, steps=self.chunk_steps)
-                obs, info = results[-1].obs, results[-1].info
-                decision += 1
-                if results[-1].terminated or results[-1].truncated:
-                    break
-            successes += bool(info["success"])
-            scores.append(float(info["task_score"]))
-        return EvalPoint(episodes_done, label, successes, len(seeds), float(np.mean(scores)), version)
-
-    def close(self) -> None:
-        self.client.close()
-        self.env.close()
-
-
-class Summaries:
-    """Episode summaries the worker sends to the edge (this process listens too)."""
-
-    def __init__(self, settings: ZenohSettings) -> None:
-        self._session = open_session(settings)
-        self._lock = threading.Lock()
-        self.items: list[EpisodeSummary] = []
-        self._sub = Subscription(self._session, keys.episodes_of_edge(EDGE), EpisodeSummary, self._on)
-
-    def _on(self, s: EpisodeSummary, key: str) -> None:
-        with self._lock:
-            self.items.append(s)
-
-    def count(self) -> int:
-        with self._lock:
-            return sum(s.complete for s in self.items)
-
-    def close(self) -> None:
-        self._sub.close()
-        self._session.close()
-
-
-def wait(cond: Any, timeout_s: float, what: str, *procs: ServiceProcess) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        for p in procs:
-            if not p.alive():
-                raise RuntimeError(f"{p.module} exited while waiting for {what}:\n{p.log_tail()}")
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.1)
-
-
-def progress(bar: tqdm, summaries: Summaries) -> int:
-    done = summaries.count()
-    bar.update(done - bar.n)
-    return done
+    """base or residual"""
+    evaluation: Evaluation
 
 
 def served_config(checkpoint: Path | None) -> PolicyConfig:
@@ -165,13 +54,6 @@ def served_config(checkpoint: Path | None) -> PolicyConfig:
     if checkpoint is None:
         return PolicyConfig()
     return from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
-
-
-def ok(url: str) -> bool:
-    try:
-        return httpx.get(url, timeout=2.0).status_code == 200
-    except httpx.HTTPError:
-        return False
 
 
 def parse_args() -> argparse.Namespace:
@@ -200,115 +82,79 @@ def parse_args() -> argparse.Namespace:
 def main() -> None:
     args = parse_args()
     out = args.out.resolve()
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
     config = served_config(args.checkpoint)
     image_size = config.vlm.vision.image_size
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; output in {out}")
-    demos = out / "demos"
-    if not any(demos.glob("*.mcap")):
-        subprocess.run(
-            [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", args.task, "--split",
-             "seen", "--episodes", str(args.demos), "--out", str(demos), "--seed", str(args.seed + 7),
-             "--image-size", str(image_size)],
-            check=True, stdout=subprocess.DEVNULL,
-        )  # fmt: skip
-    redis_server = RedisServer(out / "redis", port=free_port()).start()
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = start_router(endpoint, logs)
-    common = {"TANDEM_ZENOH_CONNECT": json.dumps([endpoint]), "TANDEM_MANIFEST_KEY": KEY, "OMP_NUM_THREADS": "1"}
-    inf_port, edge_port = free_port(), free_port()
-    inf_url, edge_url = f"http://127.0.0.1:{inf_port}", f"http://127.0.0.1:{edge_port}"
-    ckpt = [] if args.random_init else ["--checkpoint", str(args.checkpoint.resolve())]
-    inference = ServiceProcess(
-        "services.inference", ["--port", str(inf_port), "--startup-wait-s", "0", "--weights-resync-s", "null", *ckpt],
-        env=common, log_path=logs / "inference.log",
-    ).start()  # fmt: skip
-    procs = [inference]
-    summaries: Summaries | None = None
+    demos = generate_demos(out / "demos", args.task, args.demos, seed=args.seed + 7, image_size=image_size)
     evaluator: Evaluator | None = None
-    try:
-        wait(lambda: ok(f"{inf_url}/readyz"), 300, "inference ready", inference)
-        rollouts = out / "rollouts"
-        edge_env = {
-            **common,
-            "TANDEM_REDIS_URL": redis_server.url,
-            "TANDEM_OPERATOR_TOKEN": TOKEN,
-            "TANDEM_EDGE_NODE_ID": EDGE,
-            "TANDEM_EDGE_PORT": str(edge_port),
-            "TANDEM_EDGE_DATA_DIR": str(out / "edge"),
-            "TANDEM_EDGE_INFERENCE_URL": inf_url,
-            "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts),
-            "TANDEM_EDGE_DEMOS_DIR": str(demos),
-            "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
-            "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
-            "TANDEM_EDGE_RESIDUAL": json.dumps(
+    with RLStack(out) as stack:
+        try:
+            stack.start_inference(None if args.random_init else args.checkpoint)
+            stack.start_edge(
                 {
-                    "bound": args.bound,
-                    "explore_std": args.explore_std,
-                    "horizon": config.expert.horizon,
-                    "embedding_dim": config.vlm.dim,
+                    "TANDEM_EDGE_DEMOS_DIR": str(demos),
+                    "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
+                    "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
+                    "TANDEM_EDGE_RESIDUAL": json.dumps(
+                        {"bound": args.bound, "explore_std": args.explore_std, "horizon": config.expert.horizon,
+                         "embedding_dim": config.vlm.dim}
+                    ),
+                    "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd}),
+                    "TANDEM_EDGE_PUBLISH_EVERY": "50",
+                    "TANDEM_EDGE_SEED": str(args.seed),
                 }
-            ),
-            "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd}),
-            "TANDEM_EDGE_PUBLISH_EVERY": "50",
-            "TANDEM_EDGE_SEED": str(args.seed),
-        }
-        edge = ServiceProcess("services.edge_actor", env=edge_env, log_path=logs / "edge.log").start()
-        procs.append(edge)
-        wait(lambda: ok(f"{edge_url}/readyz"), 300, "edge ready", edge)
-        wait(lambda: httpx.get(f"{edge_url}/status").json()["demos_loaded"], 900, "demonstrations labelled", edge)
-        evaluator = Evaluator(
-            inf_url, args.task, args.split, chunk_steps=args.chunk_steps, gate=args.gate, image_size=image_size
-        )
-        seeds = [EVAL_SEED0 + i for i in range(args.eval_episodes)]
-        points = [evaluator.run(seeds, None, 0, "base")]
-        print(f"base policy: {points[0].successes}/{points[0].n} successes")
+            )  # fmt: skip
+            stack.wait_ready()
+            stack.wait(lambda: stack.edge_status()["demos_loaded"], 900, "demonstrations labelled")
+            evaluator = Evaluator(
+                stack.inference_url, args.task, args.split, chunk_steps=args.chunk_steps, gate=args.gate,
+                image_size=image_size,
+            )  # fmt: skip
+            seeds = eval_seeds(args.eval_episodes)
+            points = [EvalPoint(0, "base", evaluator.run(seeds, None, "base @ 0"))]
+            print(f"base policy: {points[0].evaluation.successes}/{points[0].evaluation.n} successes")
+            per_env = -(-args.episodes // args.envs)
+            stack.start_worker(
+                [
+                    "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
+                    "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
+                    "--image-size", str(image_size), "--operator.stall-decisions", str(args.stall_decisions),
+                ]
+            )  # fmt: skip
+            summaries = stack.summaries()
+            total = per_env * args.envs
+            bar = tqdm(total=total, desc="training episodes")
+            for at in sorted({*(a for a in args.eval_at if 0 < a < total), total}):
 
-        summaries = Summaries(ZenohSettings(mode="client", connect=[endpoint]))
-        per_env = -(-args.episodes // args.envs)
-        worker = ServiceProcess(
-            "services.sim_env",
-            [
-                "--node-id", WORKER, "--edge-id", EDGE, "--inference-url", inf_url, "--data-dir", str(rollouts),
-                "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
-                "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
-                "--image-size", str(image_size),
-                "--operator.enabled", "true", "--operator.api-url", edge_url,
-                "--operator.stall-decisions", str(args.stall_decisions),
-            ],
-            env={**common, "TANDEM_OPERATOR_TOKEN": TOKEN}, log_path=logs / "worker.log",
-        ).start()  # fmt: skip
-        procs.append(worker)
-        auth = {"authorization": f"Bearer {TOKEN}"}
-        bar = tqdm(total=per_env * args.envs, desc="training episodes")
-        for at in sorted({*(a for a in args.eval_at if 0 < a < per_env * args.envs), per_env * args.envs}):
-            wait(lambda at=at: progress(bar, summaries) >= at, 7200, f"{at} training episodes", edge, inference)
-            final = at == per_env * args.envs
-            if not final:
-                httpx.post(
-                    f"{edge_url}/operator/pause", json={"operator": "benchmark"}, headers=auth
-                ).raise_for_status()
-            points.append(evaluator.run(seeds, EDGE, summaries.count(), "residual"))
-            print(f"after {points[-1].episodes} episodes: {points[-1].successes}/{points[-1].n} successes "
-                  f"(adapter v{points[-1].adapter_version})")  # fmt: skip
-            if not final:
-                httpx.post(
-                    f"{edge_url}/operator/resume", json={"operator": "benchmark"}, headers=auth
-                ).raise_for_status()
-        bar.close()
-        status = httpx.get(f"{edge_url}/status").json()
-        report(args, out, points, summaries.items, status=status, seconds=time.monotonic() - t_start)
-    finally:
-        if summaries is not None:
-            summaries.close()
-        if evaluator is not None:
-            evaluator.close()
-        for p in reversed(procs):
-            p.stop()
-        router.stop()
-        redis_server.stop()
+                def reached(at: int = at) -> bool:
+                    bar.update(summaries.count() - bar.n)
+                    return summaries.count() >= at
+
+                stack.wait(reached, 7200, f"{at} training episodes")
+                final = at == total
+                if not final:
+                    stack.operator("pause")
+                done = summaries.count()
+                points.append(EvalPoint(done, "residual", evaluator.run(seeds, stack.edge_id, f"residual @ {done}")))
+                e = points[-1].evaluation
+                print(f"after {done} episodes: {e.successes}/{e.n} successes (adapter v{e.adapter_version})")
+                if not final:
+                    stack.operator("resume")
+            bar.close()
+            status = stack.edge_status()
+            report(args, out, points, summaries.complete(), status=status, seconds=time.monotonic() - t_start)
+        finally:
+            if evaluator is not None:
+                evaluator.close()
+
+
+def point_json(p: EvalPoint) -> dict[str, Any]:
+    e = p.evaluation
+    return {
+        "episodes": p.episodes, "policy": p.policy, "successes": e.successes, "n": e.n, "rate": e.rate,
+        "wilson95": e.ci95, "mean_score": e.mean_score, "adapter_version": e.adapter_version, "per_seed": asdict(e),
+    }  # fmt: skip
 
 
 def report(
@@ -320,15 +166,16 @@ def report(
     status: dict[str, Any],
     seconds: float,
 ) -> None:
-    base, final = points[0], points[-1]
+    base, final = points[0].evaluation, points[-1].evaluation
     print("\nevaluation (no operator, paired seeds):")
     print(
         f"{'training episodes':>18} {'policy':>9} {'success':>9} {'95% Wilson':>15} {'task score':>10} {'adapter':>7}"
     )
     for p in points:
-        lo, hi = wilson(p.successes, p.n)
-        print(f"{p.episodes:>18} {p.policy:>9} {p.rate:>9.2f} {f'[{lo:.2f}, {hi:.2f}]':>15} {p.mean_score:>10.1f} "
-              f"{p.adapter_version if p.adapter_version is not None else '-':>7}")  # fmt: skip
+        e = p.evaluation
+        lo, hi = e.ci95
+        print(f"{p.episodes:>18} {p.policy:>9} {e.rate:>9.2f} {f'[{lo:.2f}, {hi:.2f}]':>15} {e.mean_score:>10.1f} "
+              f"{e.adapter_version if e.adapter_version is not None else '-':>7}")  # fmt: skip
     complete = [e for e in episodes if e.complete]
     train_success = np.array([e.success for e in complete], float)
     autonomous = np.array([e.success and e.interventions == 0 for e in complete], float)
@@ -345,7 +192,7 @@ def report(
     )
     results = {
         "args": {k: str(v) for k, v in vars(args).items()},
-        "evaluations": [asdict(p) | {"rate": p.rate, "wilson95": wilson(p.successes, p.n)} for p in points],
+        "evaluations": [point_json(p) for p in points],
         "training": [e.model_dump(mode="json") for e in complete],
         "edge_status": status,
         "delta_points": delta * 100,
@@ -371,15 +218,15 @@ def plot(
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    base = points[0]
-    lo, hi = wilson(base.successes, base.n)
+    base = points[0].evaluation
+    lo, hi = base.ci95
     ax1.axhspan(lo, hi, color="grey", alpha=0.2, label=f"base policy 95% CI (n={base.n})")
     ax1.axhline(base.rate, color="grey")
     res = points[1:]
     if res:
         x = [p.episodes for p in res]
-        y = [p.rate for p in res]
-        ci = np.array([wilson(p.successes, p.n) for p in res])
+        y = [p.evaluation.rate for p in res]
+        ci = np.array([p.evaluation.ci95 for p in res])
         ax1.errorbar(x, y, yerr=[np.subtract(y, ci[:, 0]), np.subtract(ci[:, 1], y)], marker="o", capsize=4,
                      label="base + residual (95% Wilson)")  # fmt: skip
     ax1.set(xlabel="training episodes", ylabel="success rate (eval, no operator)", ylim=(-0.02, 1.02),

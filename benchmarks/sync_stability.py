@@ -18,31 +18,14 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import math
-import subprocess
-import sys
-import threading
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import httpx
 from tqdm import tqdm
 
-from shared import keys
+from deploy.evaluation import wilson
 from shared.schemas.transition import EpisodeSummary
-from shared.settings import ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
-from shared.testing.stack import start_router
-from shared.transport import Subscription, open_session
-
-EDGE, WORKER = "edge-0", "sim-0"
-KEY = "sync-stability-benchmark-key"
-ADMIN = "sync-stability-benchmark-admin"
-OPERATOR = "sync-stability-benchmark-operator"
+from shared.testing.rl_stack import RLStack, generate_demos
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,56 +49,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--out", type=Path, default=Path("runs/weight_sync"))
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-class Summaries:
-    """The worker's episode summaries to the edge (this process listens too)."""
-
-    def __init__(self, endpoint: str) -> None:
-        self._session = open_session(ZenohSettings(mode="client", connect=[endpoint]))
-        self._lock = threading.Lock()
-        self.items: list[EpisodeSummary] = []
-        self._sub = Subscription(self._session, keys.episodes_of_edge(EDGE), EpisodeSummary, self._on)
-
-    def _on(self, s: EpisodeSummary, key: str) -> None:
-        with self._lock:
-            self.items.append(s)
-
-    def complete(self) -> list[EpisodeSummary]:
-        with self._lock:
-            return [s for s in self.items if s.complete]
-
-    def close(self) -> None:
-        self._sub.close()
-        self._session.close()
-
-
-def _ok(url: str) -> bool:
-    try:
-        return httpx.get(url, timeout=2.0).status_code == 200
-    except httpx.HTTPError:
-        return False
-
-
-def _wait(cond: Callable[[], Any], timeout_s: float, what: str, procs: list[ServiceProcess]) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        for p in procs:
-            if not p.alive():
-                raise RuntimeError(f"{p.module} exited while waiting for {what}:\n{p.log_tail()}")
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.2)
-
-
 def _starter(args: argparse.Namespace, tmp: Path) -> Path:
     if args.checkpoint is not None:
         return args.checkpoint.resolve()
@@ -129,91 +62,38 @@ def _starter(args: argparse.Namespace, tmp: Path) -> Path:
 def run(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     """Run the whole stack for `args.episodes` episodes; returns (and writes) the report."""
     out = args.out.resolve()
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    demos = tmp / "demos"
-    subprocess.run(
-        [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", args.task, "--split",
-         "seen", "--episodes", str(args.demos), "--out", str(demos), "--seed", "11"],
-        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    redis_server = RedisServer(tmp / "redis").start()
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = start_router(endpoint, logs)
-    common = {"TANDEM_ZENOH_CONNECT": json.dumps([endpoint]), "TANDEM_MANIFEST_KEY": KEY, "OMP_NUM_THREADS": "1"}
-    c_port, inf_port, edge_port = free_port(), free_port(), free_port()
-    c_url, inf_url, edge_url = (f"http://127.0.0.1:{p}" for p in (c_port, inf_port, edge_port))
-    rollouts = tmp / "rollouts"
-    central_env = {
-        **common, "TANDEM_REDIS_URL": redis_server.url, "TANDEM_ADMIN_TOKEN": ADMIN,
-        "TANDEM_CENTRAL_PORT": str(c_port), "TANDEM_CENTRAL_DATA_DIR": str(tmp / "central"),
-        "TANDEM_CENTRAL_INITIAL_CHECKPOINT": str(_starter(args, tmp)), "TANDEM_CENTRAL_POST_TRAINING_DIR": str(demos),
-        "TANDEM_CENTRAL_HEARTBEAT_INTERVAL_S": "0.5",
-        "TANDEM_CENTRAL_OUTER_LOOP": json.dumps(
-            {"every_successes": args.sync_every, "every_minutes": args.sync_every_minutes, "margin": args.margin,
-             "check_interval_s": 0.5}
-        ),
-        "TANDEM_CENTRAL_FINETUNE": json.dumps(
-            {"samples": args.finetune_samples, "steps": args.finetune_steps, "batch_size": 8, "nproc": args.nproc}
-        ),
-        "TANDEM_CENTRAL_EVALUATION": json.dumps(
-            {"task": args.task, "split": args.split, "seeds": [100_000 + i for i in range(args.eval_seeds)]}
-        ),
-    }  # fmt: skip
-    procs: list[ServiceProcess] = []
-    summaries: Summaries | None = None
-    try:
-        central = ServiceProcess("services.central_learner", env=central_env, log_path=logs / "central.log").start()
-        procs.append(central)
-        _wait(lambda: _ok(f"{c_url}/readyz"), 300, "central learner ready", procs)
-        inference = ServiceProcess(
-            "services.inference", ["--port", str(inf_port), "--startup-wait-s", "60", "--heartbeat-interval-s", "0.5"],
-            env=common, log_path=logs / "inference.log",
-        ).start()  # fmt: skip
-        procs.append(inference)
-        edge_env = {
-            **common, "TANDEM_REDIS_URL": redis_server.url, "TANDEM_OPERATOR_TOKEN": OPERATOR,
-            "TANDEM_EDGE_NODE_ID": EDGE, "TANDEM_EDGE_PORT": str(edge_port), "TANDEM_EDGE_DATA_DIR": str(tmp / "edge"),
-            "TANDEM_EDGE_INFERENCE_URL": inf_url, "TANDEM_EDGE_RECORDINGS_DIR": str(rollouts),
-            "TANDEM_EDGE_HEARTBEAT_INTERVAL_S": "0.5",
-        }  # fmt: skip
-        edge = ServiceProcess("services.edge_actor", env=edge_env, log_path=logs / "edge.log").start()
-        procs.append(edge)
-        _wait(lambda: _ok(f"{inf_url}/readyz") and _ok(f"{edge_url}/readyz"), 300, "inference and edge ready", procs)
-        summaries = Summaries(endpoint)
+    out.mkdir(parents=True, exist_ok=True)
+    demos = generate_demos(tmp / "demos", args.task, args.demos, seed=11)
+    with RLStack(tmp, logs=out / "logs") as stack:
+        stack.start_central(
+            initial_checkpoint=_starter(args, tmp), post_training_dir=demos,
+            outer_loop={"every_successes": args.sync_every, "every_minutes": args.sync_every_minutes,
+                        "margin": args.margin, "check_interval_s": 0.5},
+            finetune={"samples": args.finetune_samples, "steps": args.finetune_steps, "batch_size": 8,
+                      "nproc": args.nproc},
+            evaluation={"task": args.task, "split": args.split,
+                        "seeds": [100_000 + i for i in range(args.eval_seeds)]},
+        )  # fmt: skip
+        stack.start_inference()
+        stack.start_edge()
+        stack.wait_ready()
         per_env = -(-args.episodes // args.envs)
-        worker = ServiceProcess(
-            "services.sim_env",
-            [
-                "--node-id", WORKER, "--edge-id", EDGE, "--inference-url", inf_url, "--data-dir", str(rollouts),
-                "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
-                "--split", args.split, "--heartbeat-interval-s", "0.5", "--operator.enabled", "true",
-                "--operator.api-url", edge_url,
-            ],
-            env={**common, "TANDEM_OPERATOR_TOKEN": OPERATOR}, log_path=logs / "worker.log",
-        ).start()  # fmt: skip
-        procs.append(worker)
+        stack.start_worker(
+            ["--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
+             "--split", args.split]
+        )  # fmt: skip
+        summaries = stack.summaries()
         total = per_env * args.envs
         bar = tqdm(total=total, desc="rollout episodes", unit="episode")
-        s = summaries
 
         def done() -> bool:
-            bar.update(len(s.complete()) - bar.n)
-            return len(s.complete()) >= total
+            bar.update(summaries.count() - bar.n)
+            return summaries.count() >= total
 
-        _wait(done, 3 * 3600, f"{total} episodes", [central, inference, edge])
+        stack.wait(done, 3 * 3600, f"{total} episodes")
         bar.close()
-        services = [central, inference, edge]  # the worker exits after its episodes
-        _wait(lambda: httpx.get(f"{c_url}/api/state").json()["outer_loop"]["phase"] == "idle", 1800, "round", services)
-        state = httpx.get(f"{c_url}/api/state", timeout=30).json()
-        report = _report(summaries.complete(), state, args)
-    finally:
-        if summaries is not None:
-            summaries.close()
-        for p in reversed(procs):
-            p.stop()
-        router.stop()
-        redis_server.stop()
+        stack.wait(lambda: stack.central_state()["outer_loop"]["phase"] == "idle", 1800, "round")
+        report = _report(summaries.complete(), stack.central_state(), args)
     (out / "sync_stability.json").write_text(json.dumps(report, indent=1))
     _plot(report, out / "sync_stability.png")
     _print(report)
