@@ -1,0 +1,41 @@
+# The medium recipe: full.yaml's structure on a fifth to a quarter of its data (40 arm7 demos per task
+# instead of 200, 15 biarm, 20 human), the LAM at full's 600 steps, every other network cut to fit the
+# shared 2-core machine as it was on 2026-12-13 (load average 5-7, an un-niced training run and tests
+# beside it): stages 1-3 in about 50 minutes of wall time, evaluation (seen + stg) on top.
+#   python -m services.central_learner.train data --config configs/medium.yaml   # ~2.5 min, 245 episodes
+#   python benchmarks/stage1.py --config configs/medium.yaml --out runs/medium
+#   python -m services.central_learner.train all --config configs/medium.yaml
+#   python -m services.central_learner.evaluate --checkpoint runs/medium/stage3/policy --split seen --split stg \
+#       --tasks cube_in_bin block_on_mat --trials 20
+# Measured wall time per step (nice -n 10, 1 torch thread, batch 32, 8-step timing run, load 5-7):
+#   frame AE 0.60 s, LAM 0.23 s, LAC-WM 0.45 s, stage 2 0.48 s, stage 3 0.60 s; fixed costs: stage 1
+#   clips + tokenizer + diagnostics ~60 s, stage 2 samples ~30 s, stage 3 samples ~65 s. Minutes later
+#   the frame AE ran at 3.2 s/step (the niced process got ~30% of a core): plan with 4x the timing run.
+# Arithmetic at 4x: stage 1 = 4 * (100*0.60 + 600*0.23 + 300*0.45 + 60) = 1570 s (~26 min);
+#   stage 2 = 4 * (150*0.48 + 30) = 410 s (~7 min); stage 3 = 4 * (400*0.60 + 65) = 1220 s (~20 min);
+#   ~53 min in all; full.yaml's 300/600/600/600/3000 steps would take ~3 h at the same rate.
+# Measured (docs/results/training_medium.md): stage 1 997 s wall / 392 CPU-s (load 10-12 falling to 3);
+#   stage 2 91 s and stage 3 162 s once the load fell to 1-3; evaluation 58 s for 80 trials.
+name: medium
+seed: 0
+run_dir: runs/medium
+data:
+  dirs: [data/medium/arm7, data/medium/biarm, data/medium/human]
+  generate:
+    - {source: arm7, tasks: [cube_in_bin, block_on_mat, peg_in_hole, drawer_stow], episodes: 40, noise: 0.3, seed: 1, out: data/medium/arm7}
+    - {source: biarm, tasks: [cube_in_bin, block_on_mat, cubes_in_bin], episodes: 15, noise: 0.3, seed: 2, out: data/medium/biarm}
+    - {source: human, tasks: [cube_in_bin, block_on_mat], episodes: 20, noise: 0.3, seed: 3, out: data/medium/human}
+stage1:
+  data: {sources: [arm7, biarm, human], channel: implicit, episodes_per_group: 25}
+  frame_ae: {steps: 100, batch_size: 32, lr: 2.0e-3, warmup: 10, checkpoint_every: 50}
+  lam: {steps: 600, batch_size: 32, lr: 1.0e-3, warmup: 30, checkpoint_every: 200}
+  wm: {steps: 300, batch_size: 32, lr: 5.0e-4, warmup: 20, checkpoint_every: 100}
+stage2:
+  data: {sources: [arm7, biarm, human], channel: explicit, episodes_per_group: 40, step_stride: 3}
+  optim: {steps: 150, batch_size: 32, lr: 3.0e-4, warmup: 15, checkpoint_every: 50}
+  vqa_per_episode: 4
+stage3:
+  data: {sources: [arm7], channel: explicit, splits: [seen], step_stride: 2}
+  optim: {steps: 400, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 100}
+  vqa_per_episode: 4
+evaluation: {splits: [seen, stg], trials: 20, chunk_steps: 8, videos: 1}
