@@ -94,6 +94,14 @@ class ExperimentConfig:
     work: Path = Path("runs/experiment")
 
 
+def _shown(path: Path) -> str:
+    """`path` relative to the working directory when inside it: results are committed, machines differ."""
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def policy_config(checkpoint: Path) -> PolicyConfig:
     return from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
 
@@ -323,7 +331,7 @@ def main(argv: list[str] | None = None) -> None:
                    f"{r.evaluation.mean_score:.1f} ({r.seconds / 60:.1f} min)")  # fmt: skip
     command = "make experiment" + (f' ARGS="{shlex.join(argv)}"' if argv else "")
     meta = {
-        "command": command, "checkpoint": str(cfg.checkpoint), "post_training": str(cfg.post_training),
+        "command": command, "checkpoint": _shown(cfg.checkpoint), "post_training": _shown(cfg.post_training),
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in cfg.__dict__.items()},
         "cpus": os.cpu_count(), "load_start": load0, "load_end": os.getloadavg(), "load_1min": sampler.stop(),
         "wall_s": time.monotonic() - t0,
