@@ -27,11 +27,11 @@ from services.edge_actor.labels import Labeler
 from services.edge_actor.learner import InnerLoop, LoopConfig
 from services.edge_actor.metrics import Metrics
 from services.edge_actor.operator import Operator
-from services.edge_actor.presence import ROLE, Heartbeats
 from services.edge_actor.refresh import Refresher
 from services.edge_actor.replay import Row
 from services.edge_actor.settings import EdgeSettings
 from shared import redis_client
+from shared.heartbeats import Heartbeats
 from shared.inference_client import InferenceClient
 from shared.schemas.heartbeat import Heartbeat
 from shared.schemas.manifest import WeightManifest
@@ -40,6 +40,7 @@ from shared.transport import open_session
 from shared.weight_sync import FollowerConfig, Loaded, WeightFollower
 
 log = logging.getLogger(__name__)
+ROLE = "edge_actor"
 
 _SUMMARY_RETRIES = 40
 _SUMMARY_RETRY_S = 0.25
@@ -112,7 +113,7 @@ class EdgeRuntime:
             self.session, s.node_id, s.residual, self.gate, s.recordings_dir,
             on_transition=self._on_transition, on_summary=self._on_summary,
         )  # fmt: skip
-        self._heartbeats = Heartbeats(self.session, s.node_id, self.heartbeat, s.heartbeat_interval_s)
+        self._heartbeats = Heartbeats(self.session, ROLE, s.node_id, self.heartbeat, s.heartbeat_interval_s)
         self.ready = True
         log.info("edge %s ready: gate %s, refresh %s", s.node_id, sorted(self.gate.phases), s.refresh_mode)
 

@@ -14,23 +14,25 @@ import logging
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime
 
 import torch
 import zenoh
 
 from services.inference.batcher import Batcher
 from services.inference.metrics import Metrics
-from services.inference.presence import ROLE, Heartbeats, now
 from services.inference.serving import Job, ModelSlot, Outcome, run_batch
 from services.inference.settings import InferenceSettings
 from services.inference.weights import WeightIntake, startup_policy
 from shared import keys
 from shared.artifacts import ArtifactStore
+from shared.heartbeats import Heartbeats
 from shared.schemas.heartbeat import Heartbeat
 from shared.transport import open_session
 from shared.weight_sync import FollowerConfig, WeightFollower
 
 log = logging.getLogger(__name__)
+ROLE = "inference"
 
 
 class Runtime:
@@ -70,7 +72,7 @@ class Runtime:
         if s.checkpoint is not None:
             self.slot.serve(await asyncio.to_thread(startup_policy, s.checkpoint, s.random_seed))
             self._observe_served()
-        self._heartbeats = Heartbeats(self.session, s.node_id, self.heartbeat, s.heartbeat_interval_s)
+        self._heartbeats = Heartbeats(self.session, ROLE, s.node_id, self.heartbeat, s.heartbeat_interval_s)
         self._startup = threading.Thread(target=self._follow_weights, name="weights-startup", daemon=True)
         self._startup.start()
 
@@ -144,7 +146,7 @@ class Runtime:
         return Heartbeat(
             role=ROLE,
             node_id=self.settings.node_id,
-            sent_at=now(),
+            sent_at=datetime.now(UTC),
             vlwa_version=None if served is None else served.version,
             residual_versions={name: a.version for name, a in self.slot.adapters.items()},
             url=self.settings.url,

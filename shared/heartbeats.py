@@ -1,4 +1,4 @@
-"""This edge on Zenoh: a liveliness token while it lives, and heartbeats with its versions and rates."""
+"""A node on Zenoh: a liveliness token while it lives, and heartbeats naming the versions it serves."""
 
 from __future__ import annotations
 
@@ -14,19 +14,19 @@ from shared.transport import Presence, publish
 
 log = logging.getLogger(__name__)
 
-ROLE = "edge_actor"
-
 
 class Heartbeats:
-    """Declares the liveliness token and publishes `make()` every `interval_s` on its own thread."""
+    """Declares the node's liveliness token and publishes `make()` every `interval_s` on its own thread."""
 
-    def __init__(self, session: zenoh.Session, node_id: str, make: Callable[[], Heartbeat], interval_s: float) -> None:
-        self.key = keys.heartbeat(ROLE, node_id)
+    def __init__(
+        self, session: zenoh.Session, role: str, node_id: str, make: Callable[[], Heartbeat], interval_s: float
+    ) -> None:
+        self.key = keys.heartbeat(role, node_id)
         self._session = session
         self._make = make
         self._interval_s = interval_s
         self._stop = threading.Event()
-        self._presence = Presence(session, ROLE, node_id)
+        self._presence = Presence(session, role, node_id)
         self._thread = threading.Thread(target=self._run, name="heartbeat", daemon=True)
         self._thread.start()
 
@@ -34,7 +34,7 @@ class Heartbeats:
         while True:
             try:
                 publish(self._session, self.key, self._make(), block=False)
-            except Exception:  # best effort: the next heartbeat may get through
+            except Exception:  # a heartbeat is best effort; the next one may get through
                 log.exception("heartbeat failed")
             if self._stop.wait(self._interval_s):
                 return
