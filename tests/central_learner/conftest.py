@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -20,6 +19,7 @@ from shared.schemas.forwarding import ForwardedEpisode, InterventionSegment
 from shared.schemas.transition import EpisodeSummary
 from shared.testing.ports import free_port
 from shared.testing.processes import ServiceProcess
+from shared.testing.waiting import wait_until
 from shared.vlwa import VLWAPolicy
 
 torch.set_num_threads(1)  # small networks: more threads on shared cores only contend
@@ -27,18 +27,6 @@ torch.set_num_threads(1)  # small networks: more threads on shared cores only co
 KEY = "central-test-manifest-key"
 ADMIN_TOKEN = "central-test-admin-token-5678"
 EDGE = "edge-0"
-
-
-def wait_until(cond: Callable[[], Any], timeout_s: float = 30.0, what: str = "condition") -> Any:
-    """Poll `cond` until it returns something truthy (returned), or fail naming `what`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.02)
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,6 +22,7 @@ from shared.embodiments import get_embodiment
 from shared.schemas.transition import EpisodeSummary, ObsRef, Transition
 from shared.settings import RedisSettings, SecretSettings, ZenohSettings
 from shared.testing.ports import free_port
+from shared.testing.waiting import wait_until
 
 # The networks are small: several torch threads on a shared machine only contend (10x slower here).
 torch.set_num_threads(1)
@@ -30,18 +30,6 @@ torch.set_num_threads(1)
 EDGE = "edge-0"
 TOKEN = "operator-secret-token-1234"
 KEY = "edge-test-manifest-key"
-
-
-def wait_until(cond: Callable[[], Any], timeout_s: float = 30.0, what: str = "condition") -> Any:
-    """Poll `cond` until it returns something truthy (returned), or fail naming `what`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.02)
 
 
 def make_transition(

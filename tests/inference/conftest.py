@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -28,18 +27,11 @@ from shared.schemas.manifest import WeightAnnouncement, WeightManifest
 from shared.settings import RedisSettings, SecretSettings, ZenohSettings
 from shared.signing import sha256_bytes, sign, sign_announcement
 from shared.testing.ports import free_port
+from shared.testing.waiting import wait_until
 from shared.vlwa import VLWAPolicy
 
 KEY = b"inference-test-key"
 S = 64
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 30.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.01)
 
 
 class LiveServer:

@@ -25,22 +25,11 @@ from shared.settings import ZenohSettings
 from shared.testing.ports import free_port
 from shared.testing.processes import ServiceProcess
 from shared.testing.stack import start_inference, start_router
+from shared.testing.waiting import wait_until
 from shared.transport import Subscription, open_session, publish
 
 ROOT = Path(__file__).parents[2]
 OPERATOR_TOKEN = "rollout-test-operator"
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float, what: str, *procs: ServiceProcess) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        for p in procs:
-            if not p.alive():
-                raise AssertionError(f"{p.module} exited ({p.returncode}) waiting for {what}:\n{p.log_tail()}")
-        if time.monotonic() > deadline:
-            tails = "\n".join(f"--- {p.module}:\n{p.log_tail(25)}" for p in procs)
-            raise AssertionError(f"{what} not met after {timeout_s}s\n{tails}")
-        time.sleep(0.02)
 
 
 @dataclass

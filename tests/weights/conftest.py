@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,18 +17,11 @@ from shared.artifacts import ArtifactStore
 from shared.settings import RedisSettings
 from shared.testing.ports import free_port
 from shared.testing.processes import ServiceProcess
+from shared.testing.waiting import wait_until as _wait_until
 from shared.testing.weight_node import fake_checkpoint, read_events
 
 KEY = b"test-manifest-key"
 ADMIN_TOKEN = "test-admin-token"
-
-
-def _wait_until(cond: Callable[[], bool], timeout_s: float = 20.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met after {timeout_s}s")
-        time.sleep(0.01)
 
 
 @pytest.fixture
