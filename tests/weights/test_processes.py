@@ -135,12 +135,17 @@ def test_sigkill_while_storing_the_blob_leaves_a_consistent_registry(
     svc.publish(svc.upload(make_blob(10_000, seed=1)))
     n.wait_loaded(version=1, sequence=1)
     tmp_dir = svc.data_dir / "artifacts" / "tmp" / "central-0"
-    big = make_blob(64 << 20, seed=2)
+    # Big enough that writing it takes far longer than one poll: the .part file lives only while it is written.
+    big = make_blob(256 << 20, seed=2)
     upload = threading.Thread(
         target=lambda: _ignore_transport_errors(lambda: svc.http.post("/admin/weights/candidates", content=big))
     )
     upload.start()
-    svc.process.wait_until(lambda: any(tmp_dir.glob("*.part")), timeout_s=60, what="writing the blob")
+    deadline = time.monotonic() + 60
+    while not any(tmp_dir.glob("*.part")):
+        assert upload.is_alive(), "the upload was stored before its blob was seen being written"
+        assert time.monotonic() < deadline and svc.process.alive(), "the blob was never written"
+        time.sleep(0.001)
     svc.process.kill()  # SIGKILL mid-write of the blob, before any manifest
     upload.join(timeout=30)
     assert not svc.store.has(_sha(big))  # a partial blob is never visible under its name
