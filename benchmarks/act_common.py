@@ -154,6 +154,17 @@ class Load:
     mean_batch: float = float("nan")
     """requests per policy batch, from the service's metrics"""
 
+    def merged(self, other: Load) -> Load:
+        """Both runs as one (their seconds add up)."""
+        return Load(
+            sent=self.sent + other.sent,
+            done=self.done + other.done,
+            versions=self.versions + other.versions,
+            server_ms=self.server_ms + other.server_ms,
+            errors=self.errors + other.errors,
+            seconds=self.seconds + other.seconds,
+        )
+
     @property
     def latencies_ms(self) -> np.ndarray:
         return (np.array(self.done) - np.array(self.sent)) * 1000

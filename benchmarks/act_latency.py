@@ -6,8 +6,9 @@ Starts a Zenoh router, a redis-server, the central learner's weights service and
 
 1. floor: `VLWAPolicy.act_batch` on one request in this process (same architecture), median of many, and
    at batch 8 and 16 (what batching can gain with this policy on this machine, whatever the server does);
-2. HTTP p50/p99 and throughput at 1, 4, 16 and 64 concurrent clients, with the mean batch size the
-   service reports and its own timing split (decode, queue, model) at concurrency 1;
+2. HTTP p50/p99 and throughput at 1, 4, 16 and 64 concurrent clients (interleaved rounds, so that a
+   drift in the machine's speed hits every level alike), with the mean batch size the service reports
+   and its own timing split (decode, queue, model) at concurrency 1;
 3. weight swaps under load: at 16 clients, versions uploaded beforehand are published through the weights
    service's admin API (its publisher announces them, nodes fetch them over Zenoh); every
    request in flight between a publish and the first answer from the new version counts as "during the
@@ -18,13 +19,14 @@ median policy time in the same run, `timing.model_ms`); throughput at 16 clients
 single-client throughput; p99 during a swap <= 2x the p99 without (at 16 clients). The machine's load
 average is printed first and last: the figures mean little when other work shares the cores.
 
-    .venv/bin/python benchmarks/act_latency.py [--seconds 8] [--swaps 3]
+    .venv/bin/python benchmarks/act_latency.py [--seconds 8] [--rounds 3] [--swaps 3] [--torch-threads N]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import time
 
 import numpy as np
@@ -99,20 +101,34 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=8.0, help="measured seconds per concurrency level")
     parser.add_argument("--swaps", type=int, default=3, help="weight swaps under load")
-    parser.add_argument("--torch-threads", type=int, default=1, help="the service's (and the floor's) torch threads")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds over the concurrency levels")
+    parser.add_argument(
+        "--torch-threads",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="the service's (and the floor's) torch threads; default one per core, as on an inference host of its "
+        "own (the service's own default, 1, suits cores shared with simulators, as under `make up`)",
+    )
     args = parser.parse_args()
     print(f"start: {load_average()}; torch threads {args.torch_threads}")
     results: dict[int, Load] = {}
     with ActWorld(env={"TANDEM_INFERENCE_TORCH_THREADS": str(args.torch_threads)}) as world:
         in_process = floor_ms(args.torch_threads)  # right before the HTTP runs, the services idle
         floor = in_process[1]
-        for c in CONCURRENCY:
-            before = world.metrics()
-            results[c] = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds))
-            after = world.metrics()
-            batches = after["tandem_inference_batch_size_count"] - before["tandem_inference_batch_size_count"]
-            items = after["tandem_inference_batch_size_sum"] - before["tandem_inference_batch_size_sum"]
-            results[c].mean_batch = items / max(batches, 1)
+        # Interleaved rounds (1, 4, 16, 64, 1, 4, ...): on shared cores the machine's speed drifts, and
+        # the 16-vs-1 ratio should compare levels measured under the same drift.
+        batches = dict.fromkeys(CONCURRENCY, 0.0)
+        items = dict.fromkeys(CONCURRENCY, 0.0)
+        for _ in range(args.rounds):
+            for c in CONCURRENCY:
+                before = world.metrics()
+                load = asyncio.run(closed_loop(world.url, act_request(), c, args.seconds / args.rounds))
+                after = world.metrics()
+                batches[c] += after["tandem_inference_batch_size_count"] - before["tandem_inference_batch_size_count"]
+                items[c] += after["tandem_inference_batch_size_sum"] - before["tandem_inference_batch_size_sum"]
+                results[c] = load if c not in results else results[c].merged(load)
+        for c, r in results.items():
+            r.mean_batch = items[c] / max(batches[c], 1)
         swap_load, windows = asyncio.run(swaps(world, args.swaps, seconds_between=2.5))
     base = results[1]
     print(f"\nin-process policy call (floor): p50 {floor:.1f} ms")

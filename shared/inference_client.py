@@ -12,6 +12,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import aiohttp
 import httpx
 import numpy as np
 from numpy.typing import NDArray
@@ -63,11 +64,16 @@ def _body(request: ActRequest, encoding: str) -> tuple[bytes, dict[str, str]]:
 
 
 def _parse(resp: httpx.Response) -> ActResponse:
-    if resp.status_code != 200:
-        raise InferenceError(f"POST /act -> {resp.status_code}: {resp.text[:500]}", resp.status_code)
-    if resp.headers.get("content-type", "").startswith(MSGPACK):
-        return ActResponse.model_validate(codec.unpackb(resp.content))
-    return ActResponse.model_validate_json(resp.content)
+    return _parse_body(resp.status_code, resp.headers.get("content-type", ""), resp.content)
+
+
+def _parse_body(status: int, content_type: str, content: bytes) -> ActResponse:
+    if status != 200:
+        text = content[:500].decode("utf-8", "replace")
+        raise InferenceError(f"POST /act -> {status}: {text}", status)
+    if content_type.startswith(MSGPACK):
+        return ActResponse.model_validate(codec.unpackb(content))
+    return ActResponse.model_validate_json(content)
 
 
 class InferenceClient:
@@ -126,28 +132,40 @@ class InferenceClient:
 
 
 class AsyncInferenceClient:
-    """asyncio client, for many concurrent requests from one process (benchmarks, load tests)."""
+    """asyncio client, for many concurrent requests from one process (benchmarks, load tests).
+
+    aiohttp rather than httpx here: a loopback round trip of a 25 KB body measured 0.4-0.6 ms with
+    aiohttp against 1.4-1.5 ms with httpx.AsyncClient on this project's 2-core machine, and at 64
+    concurrent clients the client's own CPU time competes with the server it measures."""
 
     def __init__(self, base_url: str, *, timeout_s: float = 30.0, encoding: str = "msgpack", limits: int = 128) -> None:
+        self.base_url = base_url.rstrip("/")
         self.encoding = encoding
-        self._http = httpx.AsyncClient(
-            base_url=base_url.rstrip("/"),
-            timeout=timeout_s,
-            limits=httpx.Limits(max_connections=limits, max_keepalive_connections=limits),
-        )
+        self._timeout = aiohttp.ClientTimeout(total=timeout_s)
+        self._limits = limits
+        self._http: aiohttp.ClientSession | None = None
+
+    def _session(self) -> aiohttp.ClientSession:
+        # Created on first use: a ClientSession belongs to the event loop that is running when it is made.
+        if self._http is None:
+            connector = aiohttp.TCPConnector(limit=self._limits, limit_per_host=self._limits)
+            self._http = aiohttp.ClientSession(self.base_url, connector=connector, timeout=self._timeout)
+        return self._http
 
     async def act_request(self, request: ActRequest, *, retry_for_s: float = 0.0) -> ActResponse:
         body, headers = _body(request, self.encoding)
         deadline = time.monotonic() + retry_for_s
         while True:
             try:
-                resp = await self._http.post("/act", content=body, headers=headers)
-                if resp.status_code not in _RETRYABLE_STATUS or time.monotonic() > deadline:
-                    return _parse(resp)
-            except httpx.TransportError:
+                async with self._session().post("/act", data=body, headers=headers) as resp:
+                    content = await resp.read()
+                    if resp.status not in _RETRYABLE_STATUS or time.monotonic() > deadline:
+                        return _parse_body(resp.status, resp.headers.get("content-type", ""), content)
+            except (aiohttp.ClientConnectionError, TimeoutError):
                 if time.monotonic() > deadline:
                     raise
             await asyncio.sleep(0.05)
 
     async def aclose(self) -> None:
-        await self._http.aclose()
+        if self._http is not None:
+            await self._http.close()

@@ -26,7 +26,7 @@ from shared.schemas.manifest import DataSummary, WeightManifest
 _bearer = HTTPBearer(auto_error=False, description="TANDEM_ADMIN_TOKEN")
 
 
-def require_admin(
+async def require_admin(
     request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     token: SecretStr | None = request.app.state.admin_token
@@ -40,7 +40,7 @@ def require_admin(
         )
 
 
-def get_publisher(request: Request) -> WeightPublisher:
+async def get_publisher(request: Request) -> WeightPublisher:
     return request.app.state.weight_publisher
 
 

@@ -69,7 +69,7 @@ class BearerAuth:
         return False
 
 
-def get_runtime(request: Request) -> EdgeRuntime:
+async def get_runtime(request: Request) -> EdgeRuntime:
     return request.app.state.runtime
 
 

@@ -1,9 +1,13 @@
 """Dynamic batching: concurrent requests gathered into one call of a batch function on a worker thread.
 
 One collector task takes what is queued when the worker is free. How long it waits for more adapts to
-the load: it waits (at most `max_wait_s`) only until as many requests are queued as the previous batch
-held, so a lone client never waits, and a steady set of N clients lands in batches of N rather than
-alternating between 1 and N-1. The batch function runs on a single worker thread, never on the event loop.
+the load: it waits (at most `max_wait_s`) only until as many requests are queued as were in play when the
+previous batch finished (that batch's own requests, whose clients typically come straight back, plus the
+ones queued behind it). So a lone client never waits, and a steady set of N closed-loop clients lands in
+batches of N instead of settling into two alternating half batches (measured at 16 clients, 2 torch
+threads: mean batch 9.5 and 164 req/s before, see benchmarks/act_latency.py; the policy runs a batch of
+16 at 1.4x the rate of a batch of 8 on this machine). The batch function runs on a single worker thread,
+never on the event loop.
 """
 
 from __future__ import annotations
@@ -50,7 +54,8 @@ class Batcher(Generic[T, R]):
         self._queue: asyncio.Queue[_Pending[T, R]] | None = None
         self._task: asyncio.Task[None] | None = None
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
-        self._last_size = 1
+        self._expected = 1
+        """requests in play when the last batch finished: how many the next one waits for"""
 
     def start(self) -> None:
         self._queue = asyncio.Queue()
@@ -80,7 +85,7 @@ class Batcher(Generic[T, R]):
         loop = asyncio.get_running_loop()
         while True:
             batch = [await queue.get()]
-            target = min(self.max_batch, self._last_size)
+            target = min(self.max_batch, self._expected)
             deadline = loop.time() + self.max_wait_s
             while len(batch) < self.max_batch:
                 if queue.empty() and len(batch) >= target:
@@ -96,7 +101,6 @@ class Batcher(Generic[T, R]):
             batch = [p for p in batch if not p.future.done()]
             if not batch:
                 continue
-            self._last_size = len(batch)
             started = time.perf_counter()
             try:
                 results = list(await loop.run_in_executor(self._executor, self._run, [p.item for p in batch]))
@@ -105,6 +109,7 @@ class Batcher(Generic[T, R]):
             except Exception as exc:
                 log.exception("batch of %d failed", len(batch))
                 results = [exc] * len(batch)
+            self._expected = len(batch) + queue.qsize()
             if self._on_batch is not None:
                 self._on_batch(len(batch), time.perf_counter() - started)
             for p, r in zip(batch, results, strict=True):

@@ -90,3 +90,32 @@ def test_a_failing_batch_fails_its_requests_and_the_batcher_keeps_going() -> Non
 def test_max_batch_must_be_positive() -> None:
     with pytest.raises(ValueError, match="max_batch"):
         Batcher(Recorder(), max_batch=0, max_wait_s=0.0)
+
+
+def test_closed_loop_clients_converge_to_full_batches_instead_of_alternating_halves() -> None:
+    """8 clients that each send again as soon as answered, started as two groups of 4 (the first
+    group's batch runs while the second queues): batches grow to all 8 instead of 4, 4, 4, ..."""
+    rec = Recorder()
+    rec.gate.clear()
+
+    async def client(batcher: Batcher, x: int, rounds: int) -> None:
+        for _ in range(rounds):
+            await batcher.submit(x)
+
+    async def scenario() -> None:
+        batcher = Batcher(rec, max_batch=8, max_wait_s=1.0)
+        batcher.start()
+        first = [asyncio.ensure_future(client(batcher, x, 6)) for x in range(4)]
+        while not rec.entered.is_set():  # the first group's batch is running
+            await asyncio.sleep(0.001)
+        second = [asyncio.ensure_future(client(batcher, x, 6)) for x in range(4, 8)]
+        while batcher.queued < 4:
+            await asyncio.sleep(0.001)
+        rec.gate.set()
+        await asyncio.gather(*first, *second)
+        await batcher.stop()
+
+    asyncio.run(scenario())
+    sizes = [len(b) for b in rec.batches]
+    assert sum(sizes) == 48
+    assert sizes[2:-1] == [8] * (len(sizes) - 3), sizes  # after the two start-up batches, full ones

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import numpy as np
+import pytest
 import torch
 
 from shared.embodiments import get_embodiment
-from shared.inference_client import InferenceClient, build_request
+from shared.inference_client import AsyncInferenceClient, InferenceClient, InferenceError, build_request
 from shared.schemas.act import ActResponse
 from shared.vlwa import VLWAPolicy
 from tests.inference.conftest import LiveServer, random_state, random_views
@@ -72,3 +74,32 @@ def test_a_seeded_request_is_reproducible_and_matches_the_policy(
     expected = reference_policy.act(views, "stack", state, "arm7", generator=torch.Generator().manual_seed(11))
     np.testing.assert_allclose(a.canonical, expected.canonical, atol=1e-5)
     np.testing.assert_allclose(a.native, expected.native, atol=1e-5)
+
+
+def test_the_async_client_gets_each_concurrent_request_its_own_answer_and_raises_server_errors(
+    server: LiveServer, reference_policy: VLWAPolicy
+) -> None:
+    rng = np.random.default_rng(3)
+    cases = [(emb, random_state(rng, emb), random_views(rng, emb)) for emb in EMBODIMENTS * 4]
+
+    async def run() -> tuple[list[ActResponse], InferenceError]:
+        client = AsyncInferenceClient(server.url)
+        try:
+            requests = [
+                build_request(embodiment=emb, instruction="stack", state=state, views=views, seed=5)
+                for emb, state, views in cases
+            ]
+            answers = await asyncio.gather(*(client.act_request(r) for r in requests))
+            emb, state, views = cases[0]
+            bad = build_request(embodiment=emb, instruction="stack", state=state, views=views, residual_adapter="none")
+            with pytest.raises(InferenceError) as failure:
+                await client.act_request(bad)
+            return list(answers), failure.value
+        finally:
+            await client.aclose()
+
+    answers, error = asyncio.run(run())
+    for (emb, state, views), resp in zip(cases, answers, strict=True):
+        expected = reference_policy.act(views, "stack", state, emb, generator=torch.Generator().manual_seed(5))
+        np.testing.assert_allclose(resp.canonical, expected.canonical, atol=1e-5)
+    assert error.status == 422 and "residual_adapter" in str(error)

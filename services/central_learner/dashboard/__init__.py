@@ -37,7 +37,7 @@ def page() -> FileResponse:
     return FileResponse(STATIC / "index.html", media_type="text/html")
 
 
-def _started(request: Request) -> CentralRuntime:
+async def _started(request: Request) -> CentralRuntime:
     runtime: CentralRuntime = request.app.state.runtime
     if not runtime.started:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the central learner is starting")
