@@ -8,8 +8,8 @@ load on a shared machine):
 - floor: the same compiled model from the same initial state, ``data.ctrl = recorded controls``,
   ``mj_step`` x the same substeps and the same multi-view RGB + depth render, nothing else.
 
-Overhead = env time / floor time - 1 (target <= 25%), from wall time and from process CPU time.
-Medians over rounds.
+Overhead = env time / floor time - 1 (target <= 25%), from wall time and from process CPU time: the
+median over rounds of every step's time, averaged over the episode's steps.
 For reference it also times ``mujoco.Renderer`` doing the same views (RGB and depth, one camera at a
 time) and the expert's own cost (what data generation pays on top of the env).
 
@@ -23,7 +23,6 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse
-import statistics
 import time
 
 import mujoco
@@ -59,22 +58,20 @@ def record(env: TandemEnv, seed: int) -> tuple[list[np.ndarray], list[np.ndarray
     return actions, ctrls, expert_time / len(actions)
 
 
-def time_lockstep(
-    env: TandemEnv, seed: int, actions: list[np.ndarray], ctrls: list[np.ndarray]
-) -> tuple[float, float, float, float]:
+def time_lockstep(env: TandemEnv, seed: int, actions: list[np.ndarray], ctrls: list[np.ndarray]) -> np.ndarray:
     """Env step k, then floor step k, for every k (both see the same machine load). The floor renders
     its own copy of the simulation with the env's renderer (same GL context, same cameras and sizes).
 
-    Returns (env wall, floor wall, env cpu, floor cpu) seconds per step; cpu is this process's CPU
-    time (renderer threads included), which a busy shared machine disturbs less than wall time.
+    Returns (4, steps) seconds: env wall, floor wall, env cpu, floor cpu of every step; cpu is this
+    process's CPU time (renderer threads included), which a busy shared machine disturbs less than wall time.
     """
     env.reset(options={"variation_seed": seed})
     model = env.model
     data = mujoco.MjData(model)
     mujoco.mj_copyData(data, model, env.data)
     renderer = env._renderer
-    ew = fw = ec = fc = 0.0
-    for a, c in zip(actions, ctrls, strict=True):
+    out = np.empty((4, len(actions)))
+    for k, (a, c) in enumerate(zip(actions, ctrls, strict=True)):
         w0, c0 = time.perf_counter(), time.process_time()
         env.step(a)
         w1, c1 = time.perf_counter(), time.process_time()
@@ -82,9 +79,8 @@ def time_lockstep(
         mujoco.mj_step(model, data, env.n_substeps)
         renderer.render(data)
         w2, c2 = time.perf_counter(), time.process_time()
-        ew, fw, ec, fc = ew + w1 - w0, fw + w2 - w1, ec + c1 - c0, fc + c2 - c1
-    n = len(actions)
-    return ew / n, fw / n, ec / n, fc / n
+        out[:, k] = (w1 - w0, w2 - w1, c1 - c0, c2 - c1)
+    return out
 
 
 def time_reference_renderer(env: TandemEnv, cams: list[int], n: int = 50) -> float:
@@ -107,7 +103,7 @@ def time_reference_renderer(env: TandemEnv, cams: list[int], n: int = 50) -> flo
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), help="embodiment:task pairs")
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=9)
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0, help="variation seed of the timed episode")
     args = parser.parse_args()
@@ -123,8 +119,10 @@ def main() -> None:
         env = make_env(emb, task, image_size=args.image_size)
         actions, ctrls, expert_s = record(env, args.seed)
         cams = [env._cam_ids[v] for v in env._present]
-        rounds = [time_lockstep(env, args.seed, actions, ctrls) for _ in range(args.rounds)]
-        e, f, ec, fc = (statistics.median(r[i] for r in rounds) for i in range(4))
+        rounds = np.stack([time_lockstep(env, args.seed, actions, ctrls) for _ in range(args.rounds)])
+        # Per step, the median over rounds (a stall of the shared host hits one round's step, not the
+        # median), then the mean over the episode's steps (steps differ: contacts, grasps).
+        e, f, ec, fc = np.median(rounds, axis=0).mean(axis=1)
         env.reset(options={"variation_seed": args.seed})
         ref = time_reference_renderer(env, cams)
         t = time.perf_counter()
@@ -138,7 +136,7 @@ def main() -> None:
         )
         env.close()
     print(
-        f"\n{args.image_size}x{args.image_size} views; medians of {args.rounds} alternating rounds; "
+        f"\n{args.image_size}x{args.image_size} views; per-step medians of {args.rounds} alternating rounds; "
         f"the arm7 'left' view is a zero image and is not rendered."
     )
 

@@ -140,7 +140,9 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
         mujoco.mj_step(self.model, self.data, SETTLE_STEPS)
         self.sim = Sim(self.model, self.data)
         self._fixed_cam_world = {v: camera_world(self.data, c) for v, c in self._fixed_cams.items()}
-        self._start = {name: self.sim.body_pos(name) for name in self.task_impl.objects}
+        self._objects = tuple(self.task_impl.objects)
+        self._object_ids = np.array([self.model.body(name).id for name in self._objects], dtype=np.int64)
+        self._object_start = self.data.xpos[self._object_ids].copy()
         self._done = [False] * len(self.task.subtasks)
         self.steps = 0
         self.episode += 1
@@ -216,7 +218,7 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
                 depths[v] = None
                 cams[v] = None
         state = self.bound_robot.state()
-        obs["state"] = np.clip(state, self._state_lo, self._state_hi).astype(np.float32)
+        obs["state"] = np.clip(state, self._state_lo, self._state_hi, out=state).astype(np.float32)
         obs["instruction"] = self.instruction
         n_done = sum(self._done)
         info = {
@@ -229,6 +231,7 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
             "task_score": 100.0 * n_done / len(self._done),
             "success": n_done == len(self._done),
             "moved_object": self._moved_object(),
+            # Fresh containers every call: gymnasium requires that no two infos share an object.
             "object_attributes": {k: v.as_dict() for k, v in self.variation.objects.items()},
             "variation": self.variation.as_dict(),
             "action": executed,
@@ -236,12 +239,11 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
         return obs, info
 
     def _moved_object(self) -> str | None:
-        best, best_d = None, MOVED_THRESHOLD
-        for name, p0 in self._start.items():
-            d = float(np.linalg.norm(self.sim.body_pos(name) - p0))
-            if d > best_d:
-                best, best_d = name, d
-        return best
+        if not self._objects:
+            return None
+        d = np.linalg.norm(self.data.xpos[self._object_ids] - self._object_start, axis=1)
+        k = int(d.argmax())
+        return self._objects[k] if d[k] > MOVED_THRESHOLD else None
 
     # ---- helpers ---------------------------------------------------------------------------------
 
