@@ -11,7 +11,9 @@ Generates the recipe's missing episodes first (not counted), then runs stage 1 o
   (target: >= 0.5 on arm7);
 - the latent's effective rank;
 - the LAC-WM's future-prediction error with the latent-action condition versus without (target: lower
-  with it), next to the "nothing moves" baseline.
+  with it), next to the "nothing moves" baseline. The verdict uses the model's mean prediction (its
+  clean-future estimate at tau = 0, `LACWM.predict_mean`), the squared-error-optimal one; errors of
+  sampled futures are printed too (they add the model's spread, twice the variance for a perfect model).
 
 Figures come from held-out clips (the probe splits its own rows). A run directory that already holds a
 finished stage 1 is reported without retraining (delete it to measure again).
@@ -79,11 +81,13 @@ def main() -> int:
     print(f"  {'across':8s} {across['r2_mean']:.3f} (right side pooled over sources; {across['rows']} rows)")
     print(f"\neffective rank of z: {m['effective_rank']:.2f} of {m['z_dim']}")
     w = m["wm_prediction"]
-    lower = w["future_mse_with_latent"] < w["future_mse_without_latent"]
+    lower = w["future_mse_mean_with_latent"] < w["future_mse_mean_without_latent"]
     print(
-        f"\nLAC-WM future latents MSE: with latent condition {w['future_mse_with_latent']:.4f}, without "
-        f"{w['future_mse_without_latent']:.4f} [target lower with it: {verdict(lower)}]; "
-        f"'nothing moves' baseline {w['future_mse_copy_current']:.4f}"
+        f"\nLAC-WM future latents MSE, mean prediction: with latent condition {w['future_mse_mean_with_latent']:.4f}, "
+        f"without {w['future_mse_mean_without_latent']:.4f} [target lower with it: {verdict(lower)}]; "
+        f"'nothing moves' baseline {w['future_mse_copy_current']:.4f}\n"
+        f"  sampled (10 Euler steps from noise, mean of 2 draws): with {w['future_mse_with_latent']:.4f}, "
+        f"without {w['future_mse_without_latent']:.4f}"
     )
     print(f"\nmanifest: {a.out / 'stage1' / 'manifest.json'}; curves: {a.out / 'stage1' / 'loss.png'}")
     print(json.dumps({"cpu_s": cpu, "wall_s": manifest["seconds"]["wall"]}))

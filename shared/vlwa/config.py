@@ -108,6 +108,11 @@ class LAMConfig:
     dec_channels: tuple[int, ...] = (16, 32, 64)
     z_dim: int = 16
     z_map_channels: int = 8
+    decoder: str = "warp"
+    """"warp": the decoder moves o_t's pixels by a predicted flow plus a colour residual; "residual":
+    it only adds a change to o_t (see `shared.vlwa.lam`)."""
+    max_flow_px: float = 4.0
+    """Largest flow the warping decoder predicts, in pixels at `resolution`."""
     beta: float = 1e-3
     l1_weight: float = 1.0
     ssim_weight: float = 0.5
@@ -126,6 +131,10 @@ class LAMConfig:
             )
         if len(self.dec_channels) != 3 or self.resolution % 8:
             raise ValueError("lam: the decoder has three stride-2 levels (resolution divisible by 8)")
+        if self.decoder not in ("warp", "residual"):
+            raise ValueError(f"lam: decoder must be 'warp' or 'residual', got {self.decoder!r}")
+        if self.max_flow_px <= 0:
+            raise ValueError(f"lam: max_flow_px must be positive, got {self.max_flow_px}")
 
 
 @dataclass(frozen=True)

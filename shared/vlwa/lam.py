@@ -3,9 +3,14 @@
 - Inverse-dynamics encoder q(z | o_t, o_t+1): a conv net over the composite pair (channels o_t,
   o_t+1 and their difference) -> mean and log-variance of a continuous z (Gaussian bottleneck, KL to
   N(0, I) weighted by beta).
-- Forward decoder T(o_t, z) -> o_t+1 and next depth: a U-Net over o_t with skip connections that
-  predicts the *change* (o_t+1 = o_t + delta), so static content is free and z only has to carry the
-  transition; z enters as a learned spatial map at the bottleneck and as FiLM at every level.
+- Forward decoder T(o_t, z) -> o_t+1 and next depth: a U-Net over o_t with skip connections; z enters
+  as a learned spatial map at the bottleneck and as FiLM at every level. With ``decoder="warp"``
+  (default) it predicts a per-view flow field that moves o_t's pixels (grid sampling, at most
+  `LAMConfig.max_flow_px` pixels) plus a small colour residual, starting exactly at the copy of o_t;
+  with ``"residual"`` it predicts only the change (o_t+1 = o_t + delta). Why warp: moving the arm's
+  pixels is one flow vector per region, rendering it anew is a whole image, and the residual decoder
+  never left the "copy o_t" solution on the moving pixels (arm7, 600 steps: inferred / shuffled latent
+  error 1.00, probe R^2 0.14); the warping decoder on the same budget reached 0.69 and R^2 0.77.
 - Both work at `LAMConfig.resolution` (32 px per view by default, average-pooled from the 64 px
   composite): a quarter of the work of full resolution, and the moving gripper is still visible.
 
@@ -38,6 +43,7 @@ from shared.vlwa.image_losses import (
     to_unit,
 )
 from shared.vlwa.layers import init_convs
+from shared.vlwa.observation import NUM_VIEWS
 
 
 def _conv(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
@@ -81,7 +87,10 @@ class LAMDecoder(nn.Module):
         # FiLM of every decoder level by z: the transition reaches each scale directly instead of only
         # through the bottleneck, which the skip connections otherwise let the decoder bypass.
         self.film = nn.ModuleList(nn.Linear(config.z_dim, 2 * c) for c in (c2, c1, c0, c0))
-        self.out = nn.Conv2d(c0, 4, 1)
+        self.warp = config.decoder == "warp"
+        self.max_flow = config.max_flow_px
+        # warp: flow (2), colour residual (3), depth (1); residual: colour change (3), depth (1).
+        self.out = nn.Conv2d(c0, 6 if self.warp else 4, 1)
         # z's pathways start at zero: at initialisation z carries appearance noise, and a decoder that
         # already reacts to it first learns to suppress z (and the encoder to flatten it). From zero,
         # the pathways grow only along the directions in which z helps the reconstruction.
@@ -98,7 +107,22 @@ class LAMDecoder(nn.Module):
             h = conv(torch.cat([nnf.interpolate(h, size=skip.shape[-2:], mode="nearest"), skip], dim=1))
             h = _film(h, film(z))
         out = self.out(h)
-        return x_t + out[:, :3], torch.sigmoid(out[:, 3:])
+        if not self.warp:
+            return x_t + out[:, :3], torch.sigmoid(out[:, 3:])
+        flow = self.max_flow * torch.tanh(out[:, :2])
+        return warp_views(x_t, flow) + out[:, 2:5], torch.sigmoid(out[:, 5:])
+
+
+def warp_views(x: Tensor, flow: Tensor) -> Tensor:
+    """Each view of composite `x` (B, C, r, 3r) resampled at pixel + flow (B, 2, r, 3r; x then y, in
+    pixels), bilinearly, within its own view (a view's border pixels repeat; no pixel crosses views)."""
+    B, C, r, W = x.shape
+    views = x.view(B, C, r, NUM_VIEWS, r).permute(0, 3, 1, 2, 4).reshape(B * NUM_VIEWS, C, r, r)
+    f = flow.view(B, 2, r, NUM_VIEWS, r).permute(0, 3, 2, 4, 1).reshape(B * NUM_VIEWS, r, r, 2)
+    ys, xs = torch.meshgrid(torch.arange(r, dtype=x.dtype), torch.arange(r, dtype=x.dtype), indexing="ij")
+    grid = (torch.stack([xs, ys], dim=-1) + f) * (2.0 / (r - 1)) - 1.0
+    out = nnf.grid_sample(views, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return out.view(B, NUM_VIEWS, C, r, r).permute(0, 2, 3, 1, 4).reshape(B, C, r, W)
 
 
 def _film(h: Tensor, params: Tensor) -> Tensor:
@@ -113,6 +137,11 @@ class LatentActionModel(nn.Module):
         self.encoder = LAMEncoder(config)
         self.decoder = LAMDecoder(config)
         init_convs(self)
+        if self.decoder.warp:
+            # Zero flow and residual: training starts at the copy of o_t instead of spending its first
+            # steps reaching it.
+            nn.init.zeros_(self.decoder.out.weight)
+            nn.init.zeros_(self.decoder.out.bias)
 
     def frames(self, images: Tensor) -> Tensor:
         """uint8 composites (B, S, 3S, 3) -> (B, 3, r, 3r) in [0, 1] at the LAM's resolution r."""

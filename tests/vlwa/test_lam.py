@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,7 +12,7 @@ from torch.distributions import Normal, kl_divergence
 from shared.vlwa.config import LAMConfig
 from shared.vlwa.diagnostics import effective_rank, linear_probe_r2
 from shared.vlwa.image_losses import gaussian_kl, l1, masked_view_mean, moving_mask, ssim
-from shared.vlwa.lam import LatentActionModel
+from shared.vlwa.lam import LatentActionModel, warp_views
 
 
 def _pair(batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,3 +144,32 @@ def test_linear_probe_r2() -> None:
     assert r2.shape == (3,) and (r2 > 0.99).all()
     noise = linear_probe_r2(z, rng.normal(size=(1000, 2)))
     assert (noise < 0.05).all()
+
+
+def test_the_warping_decoder_starts_at_the_copy_of_o_t() -> None:
+    lam = LatentActionModel(LAMConfig())
+    o_t, _ = _pair(2)
+    x_t = lam.frames(o_t)
+    rgb, _ = lam.decode(o_t, torch.randn(2, lam.config.z_dim))
+    torch.testing.assert_close(rgb, x_t, atol=1e-5, rtol=0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(dx=st.integers(-3, 3), dy=st.integers(-3, 3))
+def test_warp_views_shifts_each_view_by_whole_pixels_without_crossing_views(dx: int, dy: int) -> None:
+    r = 16
+    x = torch.rand(1, 3, r, 3 * r, generator=torch.Generator().manual_seed(dx * 7 + dy))
+    flow = torch.zeros(1, 2, r, 3 * r)
+    flow[:, 0], flow[:, 1] = float(dx), float(dy)
+    out = warp_views(x, flow)
+    for v in range(3):
+        src, dst = x[..., v * r : (v + 1) * r], out[..., v * r : (v + 1) * r]
+        # out(i, j) = src(i + dy, j + dx), clamped to the view's own border.
+        rows = torch.arange(r).add(dy).clamp(0, r - 1)
+        cols = torch.arange(r).add(dx).clamp(0, r - 1)
+        torch.testing.assert_close(dst, src[..., rows[:, None], cols[None, :]], atol=1e-5, rtol=0)
+
+
+def test_the_decoder_kind_is_validated() -> None:
+    with pytest.raises(ValueError, match="decoder"):
+        LAMConfig(decoder="splat")

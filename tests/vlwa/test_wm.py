@@ -141,3 +141,18 @@ def test_patchify_round_trip() -> None:
     lat2[:, :, 1] += 1.0
     changed = (patchify(lat2, cfg.future_patch) != tokens).any(dim=(0, 1, 3))
     assert changed.tolist() == [False] * 4 + [True] * 4 + [False] * 4
+
+
+def test_the_mean_prediction_is_the_networks_clean_estimate_at_tau_zero(tokenizer, random_observation, rng) -> None:
+    torch.manual_seed(0)
+    cfg = WMConfig()
+    wm = LACWM(cfg).eval()
+    obs = random_observation(rng, tokenizer, 2, present=(True, False, True))
+    yes, latents = torch.ones(2, dtype=torch.bool), torch.randn(2, K, cfg.z_dim)
+    mean = wm.predict_mean(obs, latents=latents, use_text=yes, use_latent=yes, generator=torch.Generator().manual_seed(3))
+    assert mean.shape == _future(2, cfg).shape
+    # One Euler step of the full length from the same noise lands on the same point: x_0 + 1 * v(x_0, 0).
+    one_step = wm.predict(
+        obs, latents=latents, use_text=yes, use_latent=yes, steps=1, generator=torch.Generator().manual_seed(3)
+    )
+    torch.testing.assert_close(mean, one_step, atol=1e-5, rtol=1e-5)

@@ -120,6 +120,10 @@ def wm_error(
             )
             errs.append(float((pred - future).square().mean()))
         out[f"future_mse_{name}"] = float(np.mean(errs))
+        mean = wm.predict_mean(
+            obs, latents=chunk, use_text=yes, use_latent=use_latent, generator=torch.Generator().manual_seed(seed)
+        )
+        out[f"future_mse_mean_{name}"] = float((mean - future).square().mean())
     # The trivial predictor "nothing moves" (every future latent = the current frame's) for scale.
     current = torch.stack([latents[c][t] for c, t in draws])[:, None]
     out["future_mse_copy_current"] = float((current - future).square().mean())
