@@ -159,6 +159,11 @@ class WMConfig:
     """False gives the paper's "standard WM" ablation: same network, never conditioned on latent actions."""
     p_drop: float = 0.3
     lambda_temporal: float = 1.0
+    predict_change: bool = True
+    """Flow-match the future latents' change from the current frame's latent (given to `loss` and
+    `predict*` as `current`) rather than the latents themselves: most of a future frame is the current
+    one, and an untrained network then starts at "nothing moves" instead of far below it (measured:
+    after 300 steps the absolute target left the model 17x worse than "nothing moves")."""
 
     @property
     def future_tokens_per_frame(self) -> int:

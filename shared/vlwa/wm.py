@@ -182,6 +182,7 @@ class LACWM(nn.Module):
         latents: Tensor | None,
         has_text: Tensor,
         has_latent: Tensor,
+        current: Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """Eq. implicit_lacwm_objective on a batch.
@@ -191,12 +192,13 @@ class LACWM(nn.Module):
             future: (B, K, 3, c, g, g) standardised frame-AE latents of frames t+1..t+K.
             latents: (B, K, z_dim) posterior-mean latent actions z_t..z_{t+K-1}, or None.
             has_text, has_latent: (B,) which conditions each sample has.
+            current: (B, 3, c, g, g) latent of o_t (required with `WMConfig.predict_change`).
         """
         cfg = self.config
         if latents is None:
             has_latent = torch.zeros_like(has_latent)
         use_text, use_latent = sample_conditions(has_text, has_latent, cfg.p_drop, cfg.latent_conditioning, generator)
-        y = patchify(future, cfg.future_patch)
+        y = patchify(future - self._base(current), cfg.future_patch)
         eps = torch.randn(y.shape, generator=generator)
         tau = sample_tau(y.shape[0], generator)
         x_tau = interpolate(eps, y, tau)
@@ -206,6 +208,14 @@ class LACWM(nn.Module):
         terms = {"fm": fm, "temporal": td, "latent_rate": use_latent.float().mean()}
         return fm + cfg.lambda_temporal * td, terms
 
+    def _base(self, current: Tensor | None) -> Tensor | float:
+        """What the flow target is relative to: o_t's latent (B, 1, 3, c, g, g) or 0."""
+        if not self.config.predict_change:
+            return 0.0
+        if current is None:
+            raise ValueError("wm: config.predict_change needs the current frame's latent (`current`)")
+        return current[:, None]
+
     @torch.no_grad()
     def predict_mean(
         self,
@@ -214,6 +224,7 @@ class LACWM(nn.Module):
         latents: Tensor | None,
         use_text: Tensor,
         use_latent: Tensor,
+        current: Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> Tensor:
         """The network's estimate of E[future | condition] (B, K, 3, c, g, g): its clean-future output at
@@ -225,7 +236,7 @@ class LACWM(nn.Module):
         tau = torch.zeros(B)
         v = self.velocity(x0, tau, obs, use_text=use_text, latents=latents, use_latent=use_latent)
         y_hat = x0 + v  # velocity_from_clean at tau = 0: v = y_hat - x_0
-        return unpatchify(y_hat, cfg.future_patch, cfg.latent_channels)
+        return unpatchify(y_hat, cfg.future_patch, cfg.latent_channels) + self._base(current)
 
     @torch.no_grad()
     def predict(
@@ -235,6 +246,7 @@ class LACWM(nn.Module):
         latents: Tensor | None,
         use_text: Tensor,
         use_latent: Tensor,
+        current: Tensor | None = None,
         steps: int = 10,
         generator: torch.Generator | None = None,
     ) -> Tensor:
@@ -245,4 +257,4 @@ class LACWM(nn.Module):
         def v(x: Tensor, tau: Tensor) -> Tensor:
             return self.velocity(x, tau, obs, use_text=use_text, latents=latents, use_latent=use_latent)
 
-        return unpatchify(euler_integrate(v, x0, steps), cfg.future_patch, cfg.latent_channels)
+        return unpatchify(euler_integrate(v, x0, steps), cfg.future_patch, cfg.latent_channels) + self._base(current)

@@ -108,12 +108,14 @@ def test_loss_and_prediction_shapes(tokenizer, random_observation, rng, latent_c
     assert (wm.latent_in is None) is (not latent_conditioning)
     obs = random_observation(rng, tokenizer, 3, present=(True, False, True))
     future = _future(3, cfg)
+    current = _future(3, cfg)[:, 0]
     loss, terms = wm.loss(
         obs,
         future,
         latents=torch.randn(3, K, cfg.z_dim),
         has_text=torch.ones(3, dtype=torch.bool),
         has_latent=torch.ones(3, dtype=torch.bool),
+        current=current,
         generator=torch.Generator().manual_seed(0),
     )
     assert torch.isfinite(loss) and set(terms) == {"fm", "temporal", "latent_rate"}
@@ -125,9 +127,14 @@ def test_loss_and_prediction_shapes(tokenizer, random_observation, rng, latent_c
         latents=None,
         use_text=torch.ones(3, dtype=torch.bool),
         use_latent=torch.zeros(3, dtype=torch.bool),
+        current=current,
         steps=2,
     )
     assert pred.shape == future.shape
+    with pytest.raises(ValueError, match="current"):
+        wm.predict_mean(
+            obs, latents=None, use_text=torch.ones(3, dtype=torch.bool), use_latent=torch.zeros(3, dtype=torch.bool)
+        )
 
 
 def test_patchify_round_trip() -> None:
@@ -148,11 +155,35 @@ def test_the_mean_prediction_is_the_networks_clean_estimate_at_tau_zero(tokenize
     cfg = WMConfig()
     wm = LACWM(cfg).eval()
     obs = random_observation(rng, tokenizer, 2, present=(True, False, True))
-    yes, latents = torch.ones(2, dtype=torch.bool), torch.randn(2, K, cfg.z_dim)
-    mean = wm.predict_mean(obs, latents=latents, use_text=yes, use_latent=yes, generator=torch.Generator().manual_seed(3))
+    yes, latents, current = torch.ones(2, dtype=torch.bool), torch.randn(2, K, cfg.z_dim), _future(2, cfg)[:, 0]
+    kw = {"latents": latents, "use_text": yes, "use_latent": yes, "current": current}
+    mean = wm.predict_mean(obs, **kw, generator=torch.Generator().manual_seed(3))
     assert mean.shape == _future(2, cfg).shape
     # One Euler step of the full length from the same noise lands on the same point: x_0 + 1 * v(x_0, 0).
-    one_step = wm.predict(
-        obs, latents=latents, use_text=yes, use_latent=yes, steps=1, generator=torch.Generator().manual_seed(3)
-    )
+    one_step = wm.predict(obs, **kw, steps=1, generator=torch.Generator().manual_seed(3))
     torch.testing.assert_close(mean, one_step, atol=1e-5, rtol=1e-5)
+
+
+def test_the_change_target_is_relative_to_the_current_latent(tokenizer, random_observation, rng) -> None:
+    """With predict_change, shifting the current latent and the future by the same amount leaves the loss
+    unchanged and shifts the predictions by that amount (the network models the change only)."""
+    torch.manual_seed(0)
+    cfg = WMConfig()
+    wm = LACWM(cfg).eval()
+    obs = random_observation(rng, tokenizer, 2)
+    future, current = _future(2, cfg), _future(2, cfg)[:, 0]
+    shift = torch.randn_like(current)
+    args = {
+        "latents": None,
+        "has_text": torch.ones(2, dtype=torch.bool),
+        "has_latent": torch.zeros(2, dtype=torch.bool),
+    }
+    a, _ = wm.loss(obs, future, **args, current=current, generator=torch.Generator().manual_seed(1))
+    b, _ = wm.loss(
+        obs, future + shift[:, None], **args, current=current + shift, generator=torch.Generator().manual_seed(1)
+    )
+    torch.testing.assert_close(a, b)
+    kw = {"latents": None, "use_text": torch.ones(2, dtype=torch.bool), "use_latent": torch.zeros(2, dtype=torch.bool)}
+    p = wm.predict_mean(obs, **kw, current=current, generator=torch.Generator().manual_seed(2))
+    q = wm.predict_mean(obs, **kw, current=current + shift, generator=torch.Generator().manual_seed(2))
+    torch.testing.assert_close(q - p, shift[:, None].expand_as(p), atol=1e-5, rtol=1e-5)

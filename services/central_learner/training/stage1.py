@@ -177,7 +177,9 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
 
     def wm_step(rng: np.random.Generator, generator: torch.Generator) -> tuple[Tensor, dict[str, float]]:
         draws = windows.draw(rng, cfg.wm.batch_size)
-        obs, future, chunk = wm_batch(train, latents, labels, draws, gap=gap, horizon=wm_cfg.horizon, text=text)
+        obs, future, chunk, current = wm_batch(
+            train, latents, labels, draws, gap=gap, horizon=wm_cfg.horizon, text=text
+        )
         B = len(draws)
         loss, terms = wm.loss(
             obs,
@@ -185,6 +187,7 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
             latents=chunk,
             has_text=torch.ones(B, dtype=torch.bool),
             has_latent=torch.full((B,), chunk is not None),
+            current=current,
             generator=generator,
         )
         return loss, _floats(terms)

@@ -167,8 +167,9 @@ def wm_batch(
     gap: int,
     horizon: int,
     text: tuple[Tensor, Tensor],
-) -> tuple[Observation, Tensor, Tensor | None]:
-    """(observation o_t with instruction, future latents (B, K, 3, c, g, g), latent chunk (B, K, z) or None).
+) -> tuple[Observation, Tensor, Tensor | None, Tensor]:
+    """(observation o_t with instruction, future latents (B, K, 3, c, g, g), latent chunk (B, K, z) or None,
+    o_t's own latent (B, 3, c, g, g)).
 
     text: every clip's instruction ids and validity, (n_clips, L) each.
     """
@@ -180,4 +181,5 @@ def wm_batch(
     chunk = None
     if labels is not None:
         chunk = torch.stack([labels[c][t + offsets - gap] for c, t in draws])
-    return Observation(images, present, ids, valid), future, chunk
+    current = torch.stack([latents[c][t] for c, t in draws])
+    return Observation(images, present, ids, valid), future, chunk, current

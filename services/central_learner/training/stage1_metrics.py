@@ -101,7 +101,7 @@ def wm_error(
     latents = encode_clips(ae, clips)
     labels = label_clips(lam, clips, gap) if lam is not None else None
     text = tokenizer.batch([c.instruction for c in clips], cfg.text.max_len)
-    obs, future, chunk = wm_batch(clips, latents, labels, draws, gap=gap, horizon=cfg.horizon, text=text)
+    obs, future, chunk, current = wm_batch(clips, latents, labels, draws, gap=gap, horizon=cfg.horizon, text=text)
     B = len(draws)
     yes, no = torch.ones(B, dtype=torch.bool), torch.zeros(B, dtype=torch.bool)
     out: dict[str, float] = {}
@@ -116,17 +116,18 @@ def wm_error(
                 latents=chunk,
                 use_text=yes,
                 use_latent=use_latent,
+                current=current,
                 generator=torch.Generator().manual_seed(seed + k),
             )
             errs.append(float((pred - future).square().mean()))
         out[f"future_mse_{name}"] = float(np.mean(errs))
         mean = wm.predict_mean(
-            obs, latents=chunk, use_text=yes, use_latent=use_latent, generator=torch.Generator().manual_seed(seed)
-        )
+            obs, latents=chunk, use_text=yes, use_latent=use_latent, current=current,
+            generator=torch.Generator().manual_seed(seed),
+        )  # fmt: skip
         out[f"future_mse_mean_{name}"] = float((mean - future).square().mean())
     # The trivial predictor "nothing moves" (every future latent = the current frame's) for scale.
-    current = torch.stack([latents[c][t] for c, t in draws])[:, None]
-    out["future_mse_copy_current"] = float((current - future).square().mean())
+    out["future_mse_copy_current"] = float((current[:, None] - future).square().mean())
     return out
 
 
