@@ -17,6 +17,10 @@ from typing import Any, Literal, TypeVar
 ActionSpaceName = Literal["canonical", "padded"]
 
 
+TAU_SCHEDULES = ("uniform", "noise_heavy")
+"""How flow times are drawn in training (`shared.vlwa.flow.sample_tau`)."""
+
+
 @dataclass(frozen=True)
 class VisionConfig:
     """Per-view conv stem -> a grid x grid token map per view (views never mix inside the stem)."""
@@ -159,6 +163,8 @@ class WMConfig:
     """False gives the paper's "standard WM" ablation: same network, never conditioned on latent actions."""
     p_drop: float = 0.3
     lambda_temporal: float = 1.0
+    tau_schedule: str = "uniform"
+    """Training flow times: "uniform" or "noise_heavy" (see `shared.vlwa.flow.sample_tau`)."""
     predict_change: bool = True
     """Flow-match the future latents' change from the current frame's latent (given to `loss` and
     `predict*` as `current`) rather than the latents themselves: most of a future frame is the current
@@ -183,6 +189,8 @@ class WMConfig:
             raise ValueError(f"wm: latent_grid {self.latent_grid} not divisible by future_patch {self.future_patch}")
         if not 0.0 <= self.p_drop <= 1.0:
             raise ValueError(f"wm: p_drop must be in [0, 1], got {self.p_drop}")
+        if self.tau_schedule not in TAU_SCHEDULES:
+            raise ValueError(f"wm: tau_schedule must be one of {TAU_SCHEDULES}, got {self.tau_schedule!r}")
 
 
 @dataclass(frozen=True)
@@ -196,6 +204,12 @@ class ExpertConfig:
     """H: actions per chunk."""
     action_dim: int = 130
     flow_steps: int = 10
+    tau_schedule: str = "uniform"
+    """Training flow times: "uniform" or "noise_heavy" (see `shared.vlwa.flow.sample_tau`)."""
+
+    def __post_init__(self) -> None:
+        if self.tau_schedule not in TAU_SCHEDULES:
+            raise ValueError(f"expert: tau_schedule must be one of {TAU_SCHEDULES}, got {self.tau_schedule!r}")
 
 
 @dataclass(frozen=True)

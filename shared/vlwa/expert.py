@@ -102,6 +102,6 @@ class ActionExpert(nn.Module):
     ) -> Tensor:
         """Masked flow matching (paper Eq. masked_flow_matching) on normalised chunks (B, H, 130)."""
         eps = torch.randn(actions.shape, generator=generator, device=actions.device)
-        tau = sample_tau(actions.shape[0], generator, actions.device)
+        tau = sample_tau(actions.shape[0], generator, actions.device, self.config.tau_schedule)
         v_hat = self.velocity(ctx, interpolate(eps, actions, tau), tau)
         return masked_fm_loss(v_hat, target_velocity(eps, actions), mask)

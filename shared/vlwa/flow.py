@@ -1,7 +1,8 @@
 """Flow matching: the linear path, the paper's losses, and Euler integration (pure functions).
 
 Path (paper Eq. flow_matching_path): x_tau = (1 - tau) eps + tau y, target velocity v* = y - eps,
-tau ~ U(0, 1); tau = 0 is noise and tau = 1 is data, so sampling integrates from 0 to 1.
+tau ~ U(0, 1) or a noise-heavy schedule (`sample_tau`); tau = 0 is noise and tau = 1 is data, so
+sampling integrates from 0 to 1.
 
 The networks output a clean-sample estimate y_hat and the velocity is derived from it,
 v_hat = (y_hat - x_tau) / (1 - tau) (`velocity_from_clean`), which is exactly the velocity of the
@@ -18,10 +19,29 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from shared.vlwa.config import TAU_SCHEDULES
 
-def sample_tau(batch: int, generator: torch.Generator | None = None, device: torch.device | None = None) -> Tensor:
-    """(batch,) flow times ~ U(0, 1)."""
-    return torch.rand(batch, generator=generator, device=device)
+
+def sample_tau(
+    batch: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | None = None,
+    schedule: str = "uniform",
+) -> Tensor:
+    """(batch,) flow times: ``"uniform"`` U(0, 1); ``"noise_heavy"`` density 3 (1 - tau)^2 (Beta(1, 3)).
+
+    Why the second: with the clean-sample parameterisation the velocity error is the clean-sample error
+    divided by (1 - tau), so under U(0, 1) a sample's weight on what the network must learn grows as
+    1 / (1 - tau)^2, and about half of all gradient comes from tau > 0.95, where the input already holds
+    95% of the answer, and 1/39 from tau < 0.5, where the network must infer the answer from its context.
+    Beta(1, 3) cancels that weight (the expected weight on the clean-sample error is the same at every
+    tau), in the spirit of pi0's noise-heavy Beta schedule; the per-sample loss stays the paper's."""
+    u = torch.rand(batch, generator=generator, device=device)
+    if schedule == "uniform":
+        return u
+    if schedule == "noise_heavy":
+        return 1.0 - u.pow(1.0 / 3.0)
+    raise ValueError(f"unknown tau schedule {schedule!r}; known: {TAU_SCHEDULES}")
 
 
 def interpolate(eps: Tensor, y: Tensor, tau: Tensor) -> Tensor:

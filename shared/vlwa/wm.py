@@ -200,7 +200,7 @@ class LACWM(nn.Module):
         use_text, use_latent = sample_conditions(has_text, has_latent, cfg.p_drop, cfg.latent_conditioning, generator)
         y = patchify(future - self._base(current), cfg.future_patch)
         eps = torch.randn(y.shape, generator=generator)
-        tau = sample_tau(y.shape[0], generator)
+        tau = sample_tau(y.shape[0], generator, schedule=cfg.tau_schedule)
         x_tau = interpolate(eps, y, tau)
         v_hat = self.velocity(x_tau, tau, obs, use_text=use_text, latents=latents, use_latent=use_latent)
         valid = obs.present.repeat_interleave(y.shape[2] // NUM_VIEWS, dim=1)

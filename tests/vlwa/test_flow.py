@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,6 +12,7 @@ from shared.vlwa.flow import (
     euler_integrate,
     interpolate,
     masked_fm_loss,
+    sample_tau,
     target_velocity,
     temporal_difference,
     velocity_from_clean,
@@ -102,3 +104,25 @@ def test_velocity_from_the_exact_clean_sample_is_the_target_velocity() -> None:
     # Near tau = 1 the divisor is bounded, so a wrong estimate cannot blow up.
     v = velocity_from_clean(y + 1.0, x, torch.full((4,), 1.0))
     assert v.abs().max() <= (y + 1.0 - x).abs().max() / MIN_GAP + 1e-4
+
+
+def test_tau_schedules_have_their_stated_distributions() -> None:
+    n = 200_000
+    uniform = sample_tau(n, torch.Generator().manual_seed(0))
+    heavy = sample_tau(n, torch.Generator().manual_seed(0), schedule="noise_heavy")
+    for tau in (uniform, heavy):
+        assert float(tau.min()) >= 0.0 and float(tau.max()) <= 1.0
+    assert abs(float(uniform.mean()) - 0.5) < 0.01
+    # Beta(1, 3): mean 1/4 and P(tau < 1/2) = 1 - (1/2)^3.
+    assert abs(float(heavy.mean()) - 0.25) < 0.01
+    assert abs(float((heavy < 0.5).float().mean()) - 0.875) < 0.01
+    # Its density times the velocity loss's 1 / (1 - tau)^2 weight is flat: equal mass of weight per tau bin.
+    w = 1.0 / (1.0 - heavy.clamp_max(0.95)) ** 2
+    bins = torch.bucketize(heavy, torch.tensor([0.25, 0.5, 0.75]))
+    mass = torch.stack([w[bins == b].sum() for b in range(3)]) / n  # the last bin is clamped: left out
+    assert float(mass.max() / mass.min()) < 1.1
+
+
+def test_an_unknown_tau_schedule_is_refused() -> None:
+    with pytest.raises(ValueError, match="tau schedule"):
+        sample_tau(4, schedule="cosine")
