@@ -163,7 +163,7 @@ class WMConfig:
     """False gives the paper's "standard WM" ablation: same network, never conditioned on latent actions."""
     p_drop: float = 0.3
     lambda_temporal: float = 1.0
-    tau_schedule: str = "uniform"
+    tau_schedule: str = "noise_heavy"
     """Training flow times: "uniform" or "noise_heavy" (see `shared.vlwa.flow.sample_tau`)."""
     predict_change: bool = True
     """Flow-match the future latents' change from the current frame's latent (given to `loss` and
@@ -204,8 +204,12 @@ class ExpertConfig:
     """H: actions per chunk."""
     action_dim: int = 130
     flow_steps: int = 10
-    tau_schedule: str = "uniform"
-    """Training flow times: "uniform" or "noise_heavy" (see `shared.vlwa.flow.sample_tau`)."""
+    tau_schedule: str = "noise_heavy"
+    """Training flow times: "uniform" or "noise_heavy" (see `shared.vlwa.flow.sample_tau`). Measured on
+    stage 3 alone (100 arm7 demonstrations of cube_in_bin and block_on_mat, 1500 steps, no world
+    model): "uniform" scored 0 on both (20 seen trials each), its predicted ee path on a training sample
+    8 cm off at the chunk's first step and 22 cm at its fourth; "noise_heavy" scored 17.5 and 47.5, and
+    was 2 cm and 0.3 cm off there."""
 
     def __post_init__(self) -> None:
         if self.tau_schedule not in TAU_SCHEDULES:
