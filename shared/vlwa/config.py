@@ -118,6 +118,10 @@ class LAMConfig:
     max_flow_px: float = 4.0
     """Largest flow the warping decoder predicts, in pixels at `resolution`."""
     beta: float = 1e-3
+    free_bits: float = 1.0
+    """Nats per latent dimension the KL term does not charge for (batch-mean KL per dimension, clamped
+    from below): without it the posterior collapsed to the prior on the mixed arm7 + biarm + human corpus
+    before the decoder had learnt to use z (KL 27 -> 0.08 nats, inferred = zeroed = shuffled error)."""
     l1_weight: float = 1.0
     ssim_weight: float = 0.5
     motion_weight: float = 2.0
@@ -135,6 +139,8 @@ class LAMConfig:
             )
         if len(self.dec_channels) != 3 or self.resolution % 8:
             raise ValueError("lam: the decoder has three stride-2 levels (resolution divisible by 8)")
+        if self.free_bits < 0:
+            raise ValueError(f"lam: free_bits must be >= 0, got {self.free_bits}")
         if self.decoder not in ("warp", "residual"):
             raise ValueError(f"lam: decoder must be 'warp' or 'residual', got {self.decoder!r}")
         if self.max_flow_px <= 0:

@@ -79,6 +79,16 @@ def gaussian_kl(mu: Tensor, logvar: Tensor) -> Tensor:
     return 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=-1)
 
 
+def free_bits_kl(mu: Tensor, logvar: Tensor, free_bits: float) -> Tensor:
+    """The KL term with free bits: sum over dimensions of max(batch-mean KL of the dimension, free_bits).
+
+    A dimension costs nothing until it carries more than `free_bits` nats on average, so the encoder can
+    put information in z before the decoder has learnt to use it. With free_bits = 0 this is the mean
+    over the batch of `gaussian_kl`."""
+    per_dim = 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar)
+    return per_dim.mean(dim=0).clamp_min(free_bits).sum()
+
+
 def to_unit(images: Tensor) -> Tensor:
     """(B, S, W, 3) uint8 -> (B, 3, S, W) float in [0, 1]."""
     return images.permute(0, 3, 1, 2).float() / 255.0

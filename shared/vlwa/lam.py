@@ -14,7 +14,8 @@
 - Both work at `LAMConfig.resolution` (32 px per view by default, average-pooled from the 64 px
   composite): a quarter of the work of full resolution, and the moving gripper is still visible.
 
-Loss = sum_r lambda_r l_r + beta KL, per view and averaged over present views. Default weights
+Loss = sum_r lambda_r l_r + beta KL, per view and averaged over present views; the KL has free bits
+(`LAMConfig.free_bits` nats per dimension are not charged; the logged "kl" is the plain KL). Default weights
 (`LAMConfig`): L1 1.0 (pixels), SSIM 0.5 (1 - SSIM, the structural stand-in for LPIPS), motion 2.0
 (L1 on the pixels that moved, the stand-in for optical flow: without it the loss is dominated by
 the static background), depth 0.5 (L1 on next depth / depth_scale, the geometric term), beta 1e-3.
@@ -35,6 +36,7 @@ from shared.vlwa.config import LAMConfig
 from shared.vlwa.image_losses import (
     composite_to_views,
     depth_l1,
+    free_bits_kl,
     gaussian_kl,
     l1,
     masked_view_mean,
@@ -204,7 +206,7 @@ class LatentActionModel(nn.Module):
             cfg.l1_weight * terms["l1"]
             + cfg.ssim_weight * terms["ssim"]
             + cfg.motion_weight * terms["motion"]
-            + cfg.beta * terms["kl"]
+            + cfg.beta * free_bits_kl(mu, logvar, cfg.free_bits)
         )
         if depth_t1 is not None:
             d_pred, d_target = composite_to_views(depth), composite_to_views(self.depth_target(depth_t1))

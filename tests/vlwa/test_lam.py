@@ -11,7 +11,7 @@ from torch.distributions import Normal, kl_divergence
 
 from shared.vlwa.config import LAMConfig
 from shared.vlwa.diagnostics import effective_rank, linear_probe_r2
-from shared.vlwa.image_losses import gaussian_kl, l1, masked_view_mean, moving_mask, ssim
+from shared.vlwa.image_losses import free_bits_kl, gaussian_kl, l1, masked_view_mean, moving_mask, ssim
 from shared.vlwa.lam import LatentActionModel, warp_views
 
 
@@ -173,3 +173,21 @@ def test_warp_views_shifts_each_view_by_whole_pixels_without_crossing_views(dx: 
 def test_the_decoder_kind_is_validated() -> None:
     with pytest.raises(ValueError, match="decoder"):
         LAMConfig(decoder="splat")
+
+
+def test_free_bits_charge_only_the_nats_above_the_allowance() -> None:
+    g = torch.Generator().manual_seed(0)
+    mu, logvar = torch.randn(64, 16, generator=g), torch.randn(64, 16, generator=g) * 0.3
+    plain = gaussian_kl(mu, logvar).mean()
+    torch.testing.assert_close(free_bits_kl(mu, logvar, 0.0), plain)
+    # A posterior at the prior costs the allowance of every dimension, and nothing flows back to it.
+    at_prior = torch.zeros(8, 16, requires_grad=True)
+    cost = free_bits_kl(at_prior, torch.zeros(8, 16), 0.5)
+    cost.backward()
+    assert float(cost) == 8.0 and at_prior.grad is not None and float(at_prior.grad.abs().sum()) == 0.0
+    # Above the allowance the gradient is the plain KL's.
+    big = (mu * 3).requires_grad_(True)
+    free_bits_kl(big, logvar, 0.01).backward()
+    ref = (mu * 3).requires_grad_(True)
+    gaussian_kl(ref, logvar).mean().backward()
+    torch.testing.assert_close(big.grad, ref.grad)
