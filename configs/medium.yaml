@@ -15,7 +15,9 @@
 #   stage 2 = 4 * (150*0.48 + 30) = 410 s (~7 min); stage 3 = 4 * (400*0.60 + 65) = 1220 s (~20 min);
 #   ~53 min in all; full.yaml's 300/600/600/600/3000 steps would take ~3 h at the same rate.
 # 2026-12-13, later: LAM 600 -> 2500 steps and LAC-WM 300 -> 600 (the warping LAM decoder keeps improving past
-#   600 steps, later still on the mixed corpus, whose latents start to matter only after ~500 steps).
+#   600 steps, later still on the mixed corpus, whose latents start to matter only after ~500 steps); stage 3
+#   400 -> 1500 steps (with the noise-heavy flow-time schedule the policy keeps learning: 1500 steps of stage 3
+#   alone scored 17.5 / 47.5 on cube_in_bin / block_on_mat).
 # Measured (docs/results/training_medium.md): stage 1 997 s wall / 392 CPU-s (load 10-12 falling to 3);
 #   stage 2 91 s and stage 3 162 s once the load fell to 1-3; evaluation 58 s for 80 trials.
 name: medium
@@ -38,6 +40,6 @@ stage2:
   vqa_per_episode: 4
 stage3:
   data: {sources: [arm7], channel: explicit, splits: [seen], step_stride: 2}
-  optim: {steps: 400, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 100}
+  optim: {steps: 1500, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 250}
   vqa_per_episode: 4
 evaluation: {splits: [seen, stg], trials: 20, chunk_steps: 8, videos: 1}
