@@ -104,6 +104,11 @@ class LACWM(nn.Module):
         self.blocks = nn.ModuleList(Block(d, config.heads, config.mlp_ratio) for _ in range(config.layers))
         self.out_norm = nn.LayerNorm(d)
         self.future_out = nn.Linear(d, config.future_token_dim)
+        if config.predict_change:
+            # The clean-change estimate starts at 0: the mean prediction starts at "nothing moves"
+            # (the baseline it has to beat) instead of a random offset from it.
+            nn.init.zeros_(self.future_out.weight)
+            nn.init.zeros_(self.future_out.bias)
 
     def _prefix(self, obs: Observation, use_text: Tensor) -> tuple[Tensor, Tensor]:
         """[text | frame 0] tokens (B, T + N0, d) and key validity."""

@@ -43,6 +43,7 @@ def test_null_condition_replaces_the_latent_chunk(tokenizer, random_observation,
     torch.manual_seed(0)
     cfg = WMConfig()
     wm = LACWM(cfg).eval()
+    torch.nn.init.normal_(wm.future_out.weight, std=0.1)  # as after training: the output starts at zero
     obs = random_observation(rng, tokenizer, 3)
     x = torch.randn(3, K, cfg.future_tokens_per_frame, cfg.future_token_dim)
     tau = torch.rand(3)
@@ -154,6 +155,7 @@ def test_the_mean_prediction_is_the_networks_clean_estimate_at_tau_zero(tokenize
     torch.manual_seed(0)
     cfg = WMConfig()
     wm = LACWM(cfg).eval()
+    torch.nn.init.normal_(wm.future_out.weight, std=0.1)
     obs = random_observation(rng, tokenizer, 2, present=(True, False, True))
     yes, latents, current = torch.ones(2, dtype=torch.bool), torch.randn(2, K, cfg.z_dim), _future(2, cfg)[:, 0]
     kw = {"latents": latents, "use_text": yes, "use_latent": yes, "current": current}
@@ -166,10 +168,16 @@ def test_the_mean_prediction_is_the_networks_clean_estimate_at_tau_zero(tokenize
 
 def test_the_change_target_is_relative_to_the_current_latent(tokenizer, random_observation, rng) -> None:
     """With predict_change, shifting the current latent and the future by the same amount leaves the loss
-    unchanged and shifts the predictions by that amount (the network models the change only)."""
+    unchanged and shifts the predictions by that amount (the network models the change only); untrained,
+    the mean prediction is "nothing moves"."""
     torch.manual_seed(0)
     cfg = WMConfig()
     wm = LACWM(cfg).eval()
+    kw0 = {"latents": None, "use_text": torch.ones(2, dtype=torch.bool), "use_latent": torch.zeros(2, dtype=torch.bool)}
+    obs0, current0 = random_observation(rng, tokenizer, 2), _future(2, cfg)[:, 0]
+    untrained = wm.predict_mean(obs0, **kw0, current=current0)
+    torch.testing.assert_close(untrained, current0[:, None].expand_as(untrained))
+    torch.nn.init.normal_(wm.future_out.weight, std=0.1)
     obs = random_observation(rng, tokenizer, 2)
     future, current = _future(2, cfg), _future(2, cfg)[:, 0]
     shift = torch.randn_like(current)
