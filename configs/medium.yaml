@@ -14,7 +14,7 @@
 # Arithmetic at 4x: stage 1 = 4 * (100*0.60 + 600*0.23 + 300*0.45 + 60) = 1570 s (~26 min);
 #   stage 2 = 4 * (150*0.48 + 30) = 410 s (~7 min); stage 3 = 4 * (400*0.60 + 65) = 1220 s (~20 min);
 #   ~53 min in all; full.yaml's 300/600/600/600/3000 steps would take ~3 h at the same rate.
-# 2026-12-13, later: LAM 600 -> 2500 steps and LAC-WM 300 -> 600 (the warping LAM decoder keeps improving past
+# 2026-12-13, later: LAM 600 -> 2500 steps and LAC-WM 300 -> 1500 (the warping LAM decoder keeps improving past
 #   600 steps, later still on the mixed corpus, whose latents start to matter only after ~500 steps); stage 3
 #   400 -> 1500 steps (with the noise-heavy flow-time schedule the policy keeps learning: 1500 steps of stage 3
 #   alone scored 17.5 / 47.5 on cube_in_bin / block_on_mat).
@@ -33,7 +33,7 @@ stage1:
   data: {sources: [arm7, biarm, human], channel: implicit, episodes_per_group: 25}
   frame_ae: {steps: 100, batch_size: 32, lr: 2.0e-3, warmup: 10, checkpoint_every: 50}
   lam: {steps: 2500, batch_size: 32, lr: 1.0e-3, warmup: 30, checkpoint_every: 250}
-  wm: {steps: 600, batch_size: 32, lr: 5.0e-4, warmup: 20, checkpoint_every: 200}
+  wm: {steps: 1500, batch_size: 32, lr: 5.0e-4, warmup: 20, checkpoint_every: 250}
 stage2:
   data: {sources: [arm7, biarm, human], channel: explicit, episodes_per_group: 40, step_stride: 3}
   optim: {steps: 150, batch_size: 32, lr: 3.0e-4, warmup: 15, checkpoint_every: 50}
