@@ -184,7 +184,7 @@ def test_free_bits_charge_only_the_nats_above_the_allowance() -> None:
     at_prior = torch.zeros(8, 16, requires_grad=True)
     cost = free_bits_kl(at_prior, torch.zeros(8, 16), 0.5)
     cost.backward()
-    assert float(cost) == 8.0 and at_prior.grad is not None and float(at_prior.grad.abs().sum()) == 0.0
+    assert float(cost.detach()) == 8.0 and at_prior.grad is not None and float(at_prior.grad.abs().sum()) == 0.0
     # Above the allowance the gradient is the plain KL's.
     big = (mu * 3).requires_grad_(True)
     free_bits_kl(big, logvar, 0.01).backward()
