@@ -12,7 +12,7 @@ Generates the recipe's missing episodes first (not counted), then runs stage 1 o
 - the latent's effective rank;
 - the LAC-WM's future-prediction error with the latent-action condition versus without (target: lower
   with it), next to the "nothing moves" baseline. The verdict uses the model's mean prediction (its
-  clean-future estimate at tau = 0, `LACWM.predict_mean`), the squared-error-optimal one; errors of
+  clean-future estimate at tau = 0, `LACWM.predict(steps=1)`), the squared-error-optimal one; errors of
   sampled futures are printed too (they add the model's spread, twice the variance for a perfect model).
 
 Figures come from held-out clips (the probe splits its own rows). A run directory that already holds a

@@ -21,6 +21,11 @@ TAU_SCHEDULES = ("uniform", "noise_heavy")
 """How flow times are drawn in training (`shared.vlwa.flow.sample_tau`)."""
 
 
+def _check_tau_schedule(where: str, value: str) -> None:
+    if value not in TAU_SCHEDULES:
+        raise ValueError(f"{where}: tau_schedule must be one of {TAU_SCHEDULES}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class VisionConfig:
     """Per-view conv stem -> a grid x grid token map per view (views never mix inside the stem)."""
@@ -195,8 +200,7 @@ class WMConfig:
             raise ValueError(f"wm: latent_grid {self.latent_grid} not divisible by future_patch {self.future_patch}")
         if not 0.0 <= self.p_drop <= 1.0:
             raise ValueError(f"wm: p_drop must be in [0, 1], got {self.p_drop}")
-        if self.tau_schedule not in TAU_SCHEDULES:
-            raise ValueError(f"wm: tau_schedule must be one of {TAU_SCHEDULES}, got {self.tau_schedule!r}")
+        _check_tau_schedule("wm", self.tau_schedule)
 
 
 @dataclass(frozen=True)
@@ -218,8 +222,7 @@ class ExpertConfig:
     was 2 cm and 0.3 cm off there."""
 
     def __post_init__(self) -> None:
-        if self.tau_schedule not in TAU_SCHEDULES:
-            raise ValueError(f"expert: tau_schedule must be one of {TAU_SCHEDULES}, got {self.tau_schedule!r}")
+        _check_tau_schedule("expert", self.tau_schedule)
 
 
 @dataclass(frozen=True)

@@ -74,9 +74,14 @@ def depth_l1(pred: Tensor, target: Tensor) -> Tensor:
     return (valid * (pred - target).abs()).sum(dim=(2, 3, 4)) / valid.sum(dim=(2, 3, 4)).clamp_min(1.0)
 
 
+def gaussian_kl_per_dim(mu: Tensor, logvar: Tensor) -> Tensor:
+    """KL(N(mu, exp(logvar)) || N(0, 1)) of every dimension, closed form: (B, d)."""
+    return 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar)
+
+
 def gaussian_kl(mu: Tensor, logvar: Tensor) -> Tensor:
-    """KL(N(mu, diag exp(logvar)) || N(0, I)) per sample, closed form: (B,)."""
-    return 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar).sum(dim=-1)
+    """KL(N(mu, diag exp(logvar)) || N(0, I)) per sample: (B,)."""
+    return gaussian_kl_per_dim(mu, logvar).sum(dim=-1)
 
 
 def free_bits_kl(mu: Tensor, logvar: Tensor, free_bits: float) -> Tensor:
@@ -85,8 +90,7 @@ def free_bits_kl(mu: Tensor, logvar: Tensor, free_bits: float) -> Tensor:
     A dimension costs nothing until it carries more than `free_bits` nats on average, so the encoder can
     put information in z before the decoder has learnt to use it. With free_bits = 0 this is the mean
     over the batch of `gaussian_kl`."""
-    per_dim = 0.5 * (mu.square() + logvar.exp() - 1.0 - logvar)
-    return per_dim.mean(dim=0).clamp_min(free_bits).sum()
+    return gaussian_kl_per_dim(mu, logvar).mean(dim=0).clamp_min(free_bits).sum()
 
 
 def to_unit(images: Tensor) -> Tensor:

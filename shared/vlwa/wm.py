@@ -222,28 +222,6 @@ class LACWM(nn.Module):
         return current[:, None]
 
     @torch.no_grad()
-    def predict_mean(
-        self,
-        obs: Observation,
-        *,
-        latents: Tensor | None,
-        use_text: Tensor,
-        use_latent: Tensor,
-        current: Tensor | None = None,
-        generator: torch.Generator | None = None,
-    ) -> Tensor:
-        """The network's estimate of E[future | condition] (B, K, 3, c, g, g): its clean-future output at
-        tau = 0, where x_0 is pure noise and tells it nothing about the future. The squared-error-optimal
-        prediction, so the right one to score with MSE (a sample adds the model's spread on top)."""
-        cfg = self.config
-        B = len(obs)
-        x0 = torch.randn(B, cfg.horizon, cfg.future_tokens_per_frame, cfg.future_token_dim, generator=generator)
-        tau = torch.zeros(B)
-        v = self.velocity(x0, tau, obs, use_text=use_text, latents=latents, use_latent=use_latent)
-        y_hat = x0 + v  # velocity_from_clean at tau = 0: v = y_hat - x_0
-        return unpatchify(y_hat, cfg.future_patch, cfg.latent_channels) + self._base(current)
-
-    @torch.no_grad()
     def predict(
         self,
         obs: Observation,
@@ -255,7 +233,11 @@ class LACWM(nn.Module):
         steps: int = 10,
         generator: torch.Generator | None = None,
     ) -> Tensor:
-        """Sample future latents (B, K, 3, c, g, g) by Euler integration from Gaussian noise."""
+        """Sample future latents (B, K, 3, c, g, g) by Euler integration from Gaussian noise.
+
+        With ``steps=1`` this is the network's clean-future estimate at tau = 0, where x_0 is pure noise and
+        tells it nothing about the future: its estimate of E[future | condition], the squared-error-optimal
+        prediction (the one to score with MSE; a sample adds the model's spread on top)."""
         cfg = self.config
         x0 = torch.randn(len(obs), cfg.horizon, cfg.future_tokens_per_frame, cfg.future_token_dim, generator=generator)
 

@@ -40,3 +40,9 @@ def test_frozen_and_strict() -> None:
         from_dict(PolicyConfig, data)
     with pytest.raises(ValueError, match="horizon"):
         PolicyConfig(expert=ExpertConfig(horizon=8), fast=FASTConfig(horizon=16))
+
+
+@pytest.mark.parametrize("config", [ExpertConfig, WMConfig])
+def test_an_unknown_tau_schedule_is_refused_when_the_config_is_built(config: type) -> None:
+    with pytest.raises(ValueError, match="tau_schedule"):
+        config(tau_schedule="cosine")

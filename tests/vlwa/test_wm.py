@@ -133,7 +133,7 @@ def test_loss_and_prediction_shapes(tokenizer, random_observation, rng, latent_c
     )
     assert pred.shape == future.shape
     with pytest.raises(ValueError, match="current"):
-        wm.predict_mean(
+        wm.predict(
             obs, latents=None, use_text=torch.ones(3, dtype=torch.bool), use_latent=torch.zeros(3, dtype=torch.bool)
         )
 
@@ -151,21 +151,6 @@ def test_patchify_round_trip() -> None:
     assert changed.tolist() == [False] * 4 + [True] * 4 + [False] * 4
 
 
-def test_the_mean_prediction_is_the_networks_clean_estimate_at_tau_zero(tokenizer, random_observation, rng) -> None:
-    torch.manual_seed(0)
-    cfg = WMConfig()
-    wm = LACWM(cfg).eval()
-    torch.nn.init.normal_(wm.future_out.weight, std=0.1)
-    obs = random_observation(rng, tokenizer, 2, present=(True, False, True))
-    yes, latents, current = torch.ones(2, dtype=torch.bool), torch.randn(2, K, cfg.z_dim), _future(2, cfg)[:, 0]
-    kw = {"latents": latents, "use_text": yes, "use_latent": yes, "current": current}
-    mean = wm.predict_mean(obs, **kw, generator=torch.Generator().manual_seed(3))
-    assert mean.shape == _future(2, cfg).shape
-    # One Euler step of the full length from the same noise lands on the same point: x_0 + 1 * v(x_0, 0).
-    one_step = wm.predict(obs, **kw, steps=1, generator=torch.Generator().manual_seed(3))
-    torch.testing.assert_close(mean, one_step, atol=1e-5, rtol=1e-5)
-
-
 def test_the_change_target_is_relative_to_the_current_latent(tokenizer, random_observation, rng) -> None:
     """With predict_change, shifting the current latent and the future by the same amount leaves the loss
     unchanged and shifts the predictions by that amount (the network models the change only); untrained,
@@ -175,7 +160,7 @@ def test_the_change_target_is_relative_to_the_current_latent(tokenizer, random_o
     wm = LACWM(cfg).eval()
     kw0 = {"latents": None, "use_text": torch.ones(2, dtype=torch.bool), "use_latent": torch.zeros(2, dtype=torch.bool)}
     obs0, current0 = random_observation(rng, tokenizer, 2), _future(2, cfg)[:, 0]
-    untrained = wm.predict_mean(obs0, **kw0, current=current0)
+    untrained = wm.predict(obs0, **kw0, current=current0, steps=1)
     torch.testing.assert_close(untrained, current0[:, None].expand_as(untrained))
     torch.nn.init.normal_(wm.future_out.weight, std=0.1)
     obs = random_observation(rng, tokenizer, 2)
@@ -192,6 +177,6 @@ def test_the_change_target_is_relative_to_the_current_latent(tokenizer, random_o
     )
     torch.testing.assert_close(a, b)
     kw = {"latents": None, "use_text": torch.ones(2, dtype=torch.bool), "use_latent": torch.zeros(2, dtype=torch.bool)}
-    p = wm.predict_mean(obs, **kw, current=current, generator=torch.Generator().manual_seed(2))
-    q = wm.predict_mean(obs, **kw, current=current + shift, generator=torch.Generator().manual_seed(2))
+    p = wm.predict(obs, **kw, current=current, steps=1, generator=torch.Generator().manual_seed(2))
+    q = wm.predict(obs, **kw, current=current + shift, steps=1, generator=torch.Generator().manual_seed(2))
     torch.testing.assert_close(q - p, shift[:, None].expand_as(p), atol=1e-5, rtol=1e-5)

@@ -121,8 +121,9 @@ def wm_error(
             )
             errs.append(float((pred - future).square().mean()))
         out[f"future_mse_{name}"] = float(np.mean(errs))
-        mean = wm.predict_mean(
-            obs, latents=chunk, use_text=yes, use_latent=use_latent, current=current,
+        # One Euler step over the whole path: the mean prediction (see `LACWM.predict`).
+        mean = wm.predict(
+            obs, latents=chunk, use_text=yes, use_latent=use_latent, current=current, steps=1,
             generator=torch.Generator().manual_seed(seed),
         )  # fmt: skip
         out[f"future_mse_mean_{name}"] = float((mean - future).square().mean())
