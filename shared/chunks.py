@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shared.canonical import CANONICAL_DIM
 from shared.embodiments import Embodiment
 from shared.geometry import from_chunk_relative, matrix_to_pose6, pose6_to_matrix, to_chunk_relative
 
@@ -62,9 +63,24 @@ def canonicalize_chunk(
 
 def decanonicalize_chunk(embodiment: Embodiment, canonical: ArrayLike, state: ArrayLike) -> NDArray[np.float64]:
     """Canonical chunk (H, 130) -> native (H, d_e) targets, ee poses in the conditioning camera frame C_t."""
-    native = embodiment.from_canonical(canonical)
-    state = np.asarray(state, dtype=np.float64)
+    return decanonicalize_chunks(embodiment, np.asarray(canonical)[None], np.asarray(state)[None])[0]
+
+
+def decanonicalize_chunks(embodiment: Embodiment, canonical: ArrayLike, states: ArrayLike) -> NDArray[np.float64]:
+    """`decanonicalize_chunk` of N chunks (N, H, 130) with their states (N, d_e) at once -> (N, H, d_e).
+
+    One batched pose conversion instead of N small ones: the per-call numpy overhead made the loop a
+    tenth of a batch-16 policy call."""
+    c = np.asarray(canonical, dtype=np.float64)
+    states = np.asarray(states, dtype=np.float64)
+    if c.ndim != 3 or states.shape != (len(c), embodiment.native_dim):
+        raise ValueError(
+            f"decanonicalize: need (N, H, {CANONICAL_DIM}) chunks and (N, {embodiment.native_dim}) states, "
+            f"got {c.shape} and {states.shape}"
+        )
+    N, H = c.shape[:2]
+    native = embodiment.from_canonical(c.reshape(N * H, -1)).reshape(N, H, -1)
     for slot in embodiment.pose_slots():
         sl = embodiment.native_slices[slot]
-        native[:, sl] = matrix_to_pose6(from_chunk_relative(native[:, sl], pose6_to_matrix(state[sl])))
+        native[:, :, sl] = matrix_to_pose6(from_chunk_relative(native[:, :, sl], pose6_to_matrix(states[:, sl])))
     return native

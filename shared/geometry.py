@@ -243,8 +243,13 @@ def to_chunk_relative(
 
 
 def from_chunk_relative(rel: ArrayLike, ee_state_cam: ArrayLike) -> F64:
-    """Inverse used at deployment: (H, 6) chunk-relative actions -> (H, 4, 4) targets in C_t."""
+    """Inverse used at deployment: (H, 6) chunk-relative actions -> (H, 4, 4) targets in C_t.
+
+    Batched too: rel (N, H, 6) with ee_state_cam (N, 4, 4), one E_t per chunk -> (N, H, 4, 4)."""
     rel = _as_f64(rel)
-    if rel.ndim != 2 or rel.shape[1] != 6:
-        raise ValueError(f"rel must be (H, 6), got {rel.shape}")
-    return _as_f64(ee_state_cam) @ pose6_to_matrix(rel)
+    ee = _as_f64(ee_state_cam)
+    if rel.ndim not in (2, 3) or rel.shape[-1] != 6:
+        raise ValueError(f"rel must be (H, 6) or (N, H, 6), got {rel.shape}")
+    if ee.shape != (*rel.shape[:-2], 4, 4):
+        raise ValueError(f"ee_state_cam must be {(*rel.shape[:-2], 4, 4)} for rel {rel.shape}, got {ee.shape}")
+    return ee[..., None, :, :] @ pose6_to_matrix(rel)

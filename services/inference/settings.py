@@ -23,8 +23,10 @@ class InferenceSettings(BaseSettings):
     log_level: str = Field("INFO", description="logging level")
     access_log: bool = Field(False, description="log every HTTP request (costs CPU at high request rates)")
     max_batch: int = Field(32, ge=1, le=1024, description="most requests run as one policy batch")
+    # 10 ms: 16 closed-loop clients need 5-10 ms on this 2-core machine to get their answers and send again;
+    # with 4 ms batches split (mean 12.6 of 16 in one run). A lone client never waits (see the batcher).
     max_wait_ms: float = Field(
-        4.0, ge=0.0, le=1000.0, description="longest a batch waits for the clients seen in the previous one"
+        10.0, ge=0.0, le=1000.0, description="longest a batch waits for the clients seen in the previous one"
     )
     max_body_bytes: int = Field(8 << 20, ge=1024, description="largest POST /act body (bigger ones get 413)")
     max_image_pixels: int = Field(

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shared.canonical import CANONICAL_DIM
-from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunk
+from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunks
 from shared.embodiments import Embodiment
 from shared.vlwa.config import ActionSpaceName
 
@@ -55,9 +55,14 @@ class ActionSpace:
 
     def native(self, embodiment: Embodiment, chunk: ArrayLike, state: ArrayLike) -> NDArray[np.float64]:
         """(H, 130) predicted chunk -> native (H, d_e) targets."""
+        return self.native_batch(embodiment, np.asarray(chunk)[None], np.asarray(state)[None])[0]
+
+    def native_batch(self, embodiment: Embodiment, chunks: ArrayLike, states: ArrayLike) -> NDArray[np.float64]:
+        """(N, H, 130) predicted chunks of one embodiment with their states (N, d_e) -> (N, H, d_e)."""
         if self.name == "canonical":
-            return decanonicalize_chunk(embodiment, chunk, state)
-        return embodiment.from_padded(chunk)
+            return decanonicalize_chunks(embodiment, chunks, states)
+        c = np.asarray(chunks)
+        return embodiment.from_padded(c.reshape(-1, c.shape[-1])).reshape(*c.shape[:2], -1)
 
     def mask(self, embodiment: Embodiment) -> F32:
         """(130,) dimensions this embodiment has in this representation."""

@@ -10,6 +10,7 @@ values once and `sample` reuses them for every Euler step: a step costs the H ac
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -18,7 +19,7 @@ from torch import Tensor, nn
 from shared.canonical import CANONICAL_DIM
 from shared.vlwa.config import ExpertConfig
 from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity, velocity_from_clean
-from shared.vlwa.layers import KV, Block, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask, sincos_1d
+from shared.vlwa.layers import KV, Block, KVBuffer, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask, sincos_1d
 
 
 @dataclass(frozen=True)
@@ -74,17 +75,19 @@ class ActionExpert(nn.Module):
         mask = torch.cat([key_mask(ctx_valid).expand(B, 1, H, -1), ctx_valid.new_ones(B, 1, H, H)], dim=-1)
         return ExpertContext(tuple(kv(ctx) for kv in self.context_kv), additive_mask(mask, ctx.dtype))
 
-    def _velocity(self, ctx: ExpertContext, x: Tensor, tau: Tensor, token_bias: Tensor) -> Tensor:
+    def _velocity(
+        self, ctx: ExpertContext, x: Tensor, tau: Tensor, token_bias: Tensor, kv: Sequence[KV | KVBuffer]
+    ) -> Tensor:
         """token_bias: action queries + time embedding, (B or 1, H, d). The network estimates the clean
         chunk; the velocity follows from it (`flow.velocity_from_clean`)."""
         h = self.action_in(x) + token_bias
-        for kv, block in zip(ctx.kv, self.blocks, strict=True):
-            h = block(h, ctx.mask, kv)
+        for block_kv, block in zip(kv, self.blocks, strict=True):
+            h = block(h, ctx.mask, block_kv)
         return velocity_from_clean(self.out(self.out_norm(h)), x, tau)
 
     def velocity(self, ctx: ExpertContext, x_tau: Tensor, tau: Tensor) -> Tensor:
         """x_tau (B, H, 130), tau (B,) -> predicted velocity (B, H, 130)."""
-        return self._velocity(ctx, x_tau, tau, self.queries + self.time(tau)[:, None])
+        return self._velocity(ctx, x_tau, tau, self.queries + self.time(tau)[:, None], ctx.kv)
 
     def sample(self, ctx: ExpertContext, noise: Tensor, steps: int | None = None) -> Tensor:
         """Euler integration from `noise` (B, H, 130) at tau = 0 to the chunk at tau = 1, reusing ctx."""
@@ -92,9 +95,13 @@ class ActionExpert(nn.Module):
         taus = torch.arange(n, dtype=noise.dtype, device=noise.device) / n
         # Every step's queries + time embedding in one call: the steps then cost the blocks only.
         token_bias = self.queries + self.time(taus)[:, None]  # (n, H, d)
+        # Without autograd, each block's context keys/values are copied once into buffers the steps
+        # write their own into (with autograd a step must not overwrite what an earlier one saved).
+        H = noise.shape[1]
+        kv = ctx.kv if torch.is_grad_enabled() else tuple(KVBuffer.around(p, H) for p in ctx.kv)
         x = noise
         for k in range(n):
-            x = torch.add(x, self._velocity(ctx, x, taus[k], token_bias[k : k + 1]), alpha=1.0 / n)
+            x = torch.add(x, self._velocity(ctx, x, taus[k], token_bias[k : k + 1], kv), alpha=1.0 / n)
         return x
 
     def loss(

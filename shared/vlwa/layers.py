@@ -12,12 +12,35 @@ Masks are boolean, True = may attend (or additive floats, see `additive_mask`), 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as nnf
 from torch import Tensor, nn
 
 KV = tuple[Tensor, Tensor]
+
+
+@dataclass(frozen=True)
+class KVBuffer:
+    """Key and value buffers (B, heads, L_prefix + L, head_dim) whose first `prefix_len` positions hold a
+    fixed context's keys and values. An attention call given one writes its own keys and values into
+    the tail and attends over the whole buffer, so a context reused across many calls (the expert's
+    Euler steps) is copied once instead of concatenated on every call (a sixth of a step at batch 16).
+    Inference only: each call overwrites what the previous one wrote."""
+
+    k: Tensor
+    v: Tensor
+    prefix_len: int
+
+    @staticmethod
+    def around(prefix: KV, length: int) -> KVBuffer:
+        """Buffers for `prefix` (B, heads, L_prefix, head_dim) followed by `length` own positions."""
+        pk, pv = prefix
+        B, h, n, dh = pk.shape
+        k, v = pk.new_empty(B, h, n + length, dh), pv.new_empty(B, h, n + length, dh)
+        k[:, :, :n], v[:, :, :n] = pk, pv
+        return KVBuffer(k, v, n)
 
 
 def _split_heads(x: Tensor, heads: int) -> Tensor:
@@ -34,10 +57,14 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor, mask: Tensor | None = None, prefix: KV | None = None) -> Tensor:
+    def forward(self, x: Tensor, mask: Tensor | None = None, prefix: KV | KVBuffer | None = None) -> Tensor:
         B, L, D = x.shape
         q, k, v = self.qkv(x).view(B, L, 3, self.heads, D // self.heads).permute(2, 0, 3, 1, 4).unbind(0)
-        if prefix is not None:
+        if isinstance(prefix, KVBuffer):
+            prefix.k[:, :, prefix.prefix_len :] = k
+            prefix.v[:, :, prefix.prefix_len :] = v
+            k, v = prefix.k, prefix.v
+        elif prefix is not None:
             k = torch.cat([prefix[0], k], dim=2)
             v = torch.cat([prefix[1], v], dim=2)
         out = nnf.scaled_dot_product_attention(q, k, v, attn_mask=mask)
@@ -55,7 +82,7 @@ class Block(nn.Module):
         # SiLU rather than GELU: same quality at this size, and erf is slow on CPU for small tensors.
         self.mlp = nn.Sequential(nn.Linear(dim, mlp_ratio * dim), nn.SiLU(), nn.Linear(mlp_ratio * dim, dim))
 
-    def forward(self, x: Tensor, mask: Tensor | None = None, prefix: KV | None = None) -> Tensor:
+    def forward(self, x: Tensor, mask: Tensor | None = None, prefix: KV | KVBuffer | None = None) -> Tensor:
         x = x + self.attn(self.norm1(x), mask, prefix)
         return x + self.mlp(self.norm2(x))
 

@@ -55,6 +55,21 @@ def split_views(images: Tensor) -> Tensor:
     return x.float() / 127.5 - 1.0
 
 
+def present_views(images: Tensor, present: Tensor) -> Tensor:
+    """(B, S, 3S, 3) uint8 composite + (B, 3) presence -> (n, 3, S, S) float in [-1, 1], the present views
+    only, in channels-last memory (the composite's own layout).
+
+    Same values as `split_views(...)[present]`, but absent views are never converted, and the convolution
+    stem runs 15% faster on channels-last input at batch 16 (its first 3-channel layer 4x; measured,
+    benchmarks/act_latency.py), with no copy into planar layout first.
+    """
+    B, S, W, C = images.shape
+    if W != NUM_VIEWS * S or C != 3:
+        raise ValueError(f"observation: composite must be (B, S, {NUM_VIEWS}S, 3), got {tuple(images.shape)}")
+    x = images.view(B, S, NUM_VIEWS, S, C).transpose(1, 2).reshape(B * NUM_VIEWS, S, S, C)[present.reshape(-1)]
+    return x.permute(0, 3, 1, 2).float() / 127.5 - 1.0
+
+
 class VisionEncoder(nn.Module):
     """(B, S, 3S, 3) uint8 + (B, 3) presence -> tokens (B, 3*g*g, dim) and validity (B, 3*g*g)."""
 
@@ -85,10 +100,9 @@ class VisionEncoder(nn.Module):
         B = images.shape[0]
         if images.shape[1] != cfg.image_size:
             raise ValueError(f"vision: expected {cfg.image_size}px views, got {images.shape[1]}px")
-        views = split_views(images).reshape(B * NUM_VIEWS, 3, cfg.image_size, cfg.image_size)
         keep = present.reshape(-1)
         # Only present views go through the stem, so absent pixels never enter the computation.
-        feats = self.stem(views[keep])
+        feats = self.stem(present_views(images, present))
         feats = nnf.adaptive_avg_pool2d(feats, cfg.grid).flatten(2).transpose(1, 2)  # (n, g*g, C)
         pos = self.pos.view(NUM_VIEWS, cfg.tokens_per_view, cfg.dim)[keep.nonzero()[:, 0] % NUM_VIEWS]
         tokens = feats.new_zeros(B * NUM_VIEWS, cfg.tokens_per_view, cfg.dim)

@@ -20,7 +20,7 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -187,14 +187,17 @@ class VLWAPolicy:
         noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests])
         chunks = self.model.expert.sample(ctx, noise, steps).numpy()
         embeddings = self._pool(U, U_valid).numpy()
-        results = []
-        for i, r in enumerate(requests):
-            emb = get_embodiment(r.embodiment)
+        results: list[ActResult | None] = [None] * len(requests)
+        # Native conversion per embodiment, all its chunks at once (one batched pose conversion).
+        for name in dict.fromkeys(r.embodiment for r in requests):
+            idx = [i for i, r in enumerate(requests) if r.embodiment == name]
+            emb = get_embodiment(name)
             mask = self.action_space.mask(emb)
-            canonical = self.normalizer.denormalize_action(r.embodiment, chunks[i]) * mask
-            native = self.action_space.native(emb, canonical, r.state)
-            results.append(ActResult(native, canonical, mask, embeddings[i].copy(), self.info.version))
-        return results
+            canonical = self.normalizer.denormalize_action(name, chunks[idx]) * mask
+            native = self.action_space.native_batch(emb, canonical, np.stack([requests[i].state for i in idx]))
+            for j, i in enumerate(idx):
+                results[i] = ActResult(native[j], canonical[j], mask, embeddings[i].copy(), self.info.version)
+        return cast(list[ActResult], results)
 
     def act(
         self,

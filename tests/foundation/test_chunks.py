@@ -1,11 +1,12 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from shared import geometry as g
 from shared.canonical import SLOTS
-from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunk
+from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunk, decanonicalize_chunks
 from shared.embodiments import get_embodiment
 
 
@@ -36,6 +37,25 @@ def test_fixed_camera_round_trip(emb_name: str, H: int, seed: int) -> None:
             np.testing.assert_allclose(g.pose6_to_matrix(back[:, sl]), g.pose6_to_matrix(actions[:, sl]), atol=1e-4)
         else:
             np.testing.assert_allclose(back[:, sl], actions[:, sl], atol=1e-5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.sampled_from(["arm7", "biarm", "human"]), st.integers(1, 5), st.integers(1, 8), st.integers(0, 2**31))
+def test_batched_decanonicalize_is_the_per_chunk_one(emb_name: str, N: int, H: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    emb = get_embodiment(emb_name)
+    states = np.stack([_random_native(rng, emb_name, H)[0] for _ in range(N)])
+    canon = rng.normal(size=(N, H, 130))
+    batched = decanonicalize_chunks(emb, canon, states)
+    assert batched.shape == (N, H, emb.native_dim)
+    for i in range(N):
+        np.testing.assert_allclose(batched[i], decanonicalize_chunk(emb, canon[i], states[i]), atol=1e-12)
+
+
+def test_batched_decanonicalize_names_the_bad_shape() -> None:
+    emb = get_embodiment("arm7")
+    with pytest.raises(ValueError, match="N, 14"):
+        decanonicalize_chunks(emb, np.zeros((2, 4, 130)), np.zeros((3, 14)))
 
 
 def test_ee_slot_is_relative_and_joints_absolute() -> None:

@@ -132,6 +132,18 @@ def test_chunk_relative_round_trip(case: tuple[np.ndarray, ...]) -> None:
     np.testing.assert_allclose(back, expected, atol=1e-8)
 
 
+@settings(max_examples=30)
+@given(st.lists(chunk_case(), min_size=1, max_size=4))
+def test_batched_from_chunk_relative_is_the_per_chunk_one(cases: list[tuple[np.ndarray, ...]]) -> None:
+    H = min(len(c[1]) for c in cases)
+    rels = np.stack([g.to_chunk_relative(c[0], c[1][:H], c[2], c[3][:H]) for c in cases])
+    ees = np.stack([c[0] for c in cases])
+    batched = g.from_chunk_relative(rels, ees)
+    assert batched.shape == (len(cases), H, 4, 4)
+    for i in range(len(cases)):
+        np.testing.assert_allclose(batched[i], g.from_chunk_relative(rels[i], ees[i]), atol=1e-12)
+
+
 @given(chunk_case())
 def test_fixed_camera_makes_camera_term_identity(case: tuple[np.ndarray, ...]) -> None:
     ee_state_cam, ee_targets_cam, cam_t, _ = case
@@ -174,3 +186,5 @@ def test_shape_errors() -> None:
         g.to_chunk_relative(np.eye(4), np.eye(4), np.eye(4), np.eye(4))
     with pytest.raises(ValueError, match="H, 6"):
         g.from_chunk_relative(np.zeros(6), np.eye(4))
+    with pytest.raises(ValueError, match="ee_state_cam must be"):
+        g.from_chunk_relative(np.zeros((2, 3, 6)), np.eye(4))

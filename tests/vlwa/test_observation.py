@@ -7,11 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shared.views import composite
 from shared.vlwa import TrainSample
 from shared.vlwa.config import VisionConfig, VLMConfig
-from shared.vlwa.observation import VisionEncoder, split_views, stack_observations
+from shared.vlwa.observation import VisionEncoder, present_views, split_views, stack_observations
 from shared.vlwa.vlm import VLM
 
 
@@ -21,6 +23,21 @@ def test_split_views_matches_the_composite_layout() -> None:
     views = split_views(img)
     assert views.shape == (1, 3, 3, 64, 64)
     assert views[0, 1].eq(1.0).all() and views[0, 0].eq(-1.0).all() and views[0, 2].eq(-1.0).all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 3), st.integers(0, 2**31 - 1))
+def test_present_views_are_the_split_views_of_the_present_mask_in_channels_last(
+    batch: int, size_exp: int, seed: int
+) -> None:
+    S = 4 * size_exp
+    g = torch.Generator().manual_seed(seed)
+    images = torch.randint(0, 256, (batch, S, 3 * S, 3), dtype=torch.uint8, generator=g)
+    present = torch.rand(batch, 3, generator=g) < 0.6
+    x = present_views(images, present)
+    assert torch.equal(x, split_views(images).reshape(batch * 3, 3, S, S)[present.reshape(-1)])
+    if len(x):
+        assert x.is_contiguous(memory_format=torch.channels_last)
 
 
 def test_vision_tokens_and_validity() -> None:
