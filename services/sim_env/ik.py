@@ -184,10 +184,17 @@ class ArmIK:
     def solve(self, target_base: NDArray[np.float64]) -> NDArray[np.float64]:
         """(4, 4) tcp target in the base frame -> (7,) joint targets (best effort if unreachable)."""
         target = np.asarray(target_base, dtype=np.float64)
-        self._target_pos[:] = target[:3, 3]
-        mujoco.mju_mat2Quat(self._target_quat, np.ascontiguousarray(target[:3, :3]).ravel())
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(target[:3, :3]).ravel())
+        return self.solve_pos_quat(target[:3, 3], quat)
+
+    def solve_pos_quat(self, pos: NDArray[np.float64], quat: NDArray[np.float64]) -> NDArray[np.float64]:
+        """`solve` of the target position (3,) and unit quaternion (4,, w first) in the base frame (the
+        env's per-step path: no 4 x 4 matrices built and taken apart again)."""
+        self._target_pos[:] = pos
+        self._target_quat[:] = quat
         if self.solver == "mink":
-            self._frame.set_target(mink.SE3.from_matrix(target))
+            self._frame.set_target(mink.SE3(np.concatenate([self._target_quat, self._target_pos])))
         for _ in range(self.max_iters):
             dq = self._kkt_step() if self.solver == "kkt" else self._mink_step()
             biggest = np.abs(dq).max()

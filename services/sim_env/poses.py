@@ -1,6 +1,6 @@
 """Single-pose conversions on the per-step hot path, computed with MuJoCo's C functions.
 
-They return exactly what `shared.geometry.matrix_to_pose6` / `pose6_to_matrix` return (the tests check
+They return exactly what `shared.geometry.matrix_to_pose6` / `axis_angle_to_matrix` give (the tests check
 it), but a numpy batch function costs 30-80 us for one pose; these cost a few microseconds, which is a
 visible share of the env's per-step budget (`benchmarks/sim_throughput.py`).
 """
@@ -34,10 +34,8 @@ def pose6(T: F64) -> F64:
     return out
 
 
-def pose6_matrix(v: NDArray[np.floating]) -> F64:
-    """(6,) position + axis-angle -> (4, 4)."""
+def rotvec_quat(rotvec: NDArray[np.floating]) -> F64:
+    """(3,) axis-angle -> unit quaternion (4,), w first."""
     q = np.array([1.0, 0.0, 0.0, 0.0])
-    mujoco.mju_quatIntegrate(q, np.asarray(v[3:6], dtype=np.float64), 1.0)
-    R = np.empty(9)
-    mujoco.mju_quat2Mat(R, q)
-    return pose_matrix(R, v[:3])
+    mujoco.mju_quatIntegrate(q, np.asarray(rotvec, dtype=np.float64), 1.0)
+    return q

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.sim_env.ik import ARM_XML, N_ARM_JOINTS, ArmIK
-from services.sim_env.poses import pose6, pose6_matrix, pose_matrix
+from services.sim_env.poses import pose6, pose_matrix, rotvec_quat
 from shared.embodiments import Embodiment, get_embodiment
 from shared.geometry import make_pose, se3_inverse
 
@@ -109,6 +109,13 @@ class RobotSpec(Protocol):
     def state_bounds(self) -> tuple[F64, F64]:
         """(low, high) of the native state."""
         ...
+
+
+def _rigid(T: F64) -> tuple[F64, F64, F64]:
+    """(4, 4) -> its rotation (3, 3), translation (3,) and rotation as a unit quaternion (4,)."""
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).ravel())
+    return T[:3, :3].copy(), T[:3, 3].copy(), quat
 
 
 def camera_world(data: mujoco.MjData, cam_id: int) -> F64:
@@ -236,7 +243,7 @@ class BoundArms:
         if self._cam is None:
             self._cam = camera_world(self.data, self.head_cam)
             self._cam_inv = se3_inverse(self._cam)
-            self._base_from_cam = {arm.side: arm.base_inv @ self._cam for arm in self.arms}
+            self._base_from_cam = {arm.side: _rigid(arm.base_inv @ self._cam) for arm in self.arms}
         return self._cam
 
     def _tcp_world(self, arm: _ArmHandles) -> F64:
@@ -258,7 +265,11 @@ class BoundArms:
         executed = np.array(action, dtype=np.float64)
         for arm in self.arms:
             block = executed[arm.native]
-            q = arm.ik.solve(self._base_from_cam[arm.side] @ pose6_matrix(block[7:13]))
+            # The target in the arm's base frame, composed as rotation + quaternion (the per-step path).
+            R, t, q_bc = self._base_from_cam[arm.side]
+            quat = np.empty(4)
+            mujoco.mju_mulQuat(quat, q_bc, rotvec_quat(block[10:13]))
+            q = arm.ik.solve_pos_quat(R @ block[7:10] + t, quat)
             block[:7] = q
             self.data.ctrl[arm.ctrl] = q
             self.data.ctrl[arm.finger_ctrl] = min(1.0, max(0.0, float(block[13]))) * FINGER_TRAVEL

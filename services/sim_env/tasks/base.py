@@ -87,9 +87,11 @@ class Sim:
     def body_pos(self, name: str) -> F64:
         return self.data.xpos[self._body(name)].copy()
 
-    def body_pose(self, name: str) -> F64:
+    def in_body_frame(self, name: str, point: F64) -> F64:
+        """World `point` (3,) in the frame of body `name`."""
         b = self._body(name)
-        return pose_matrix(self.data.xmat[b], self.data.xpos[b])
+        # (p - x) @ R is R^T (p - x); xmat is R row-major.
+        return (point - self.data.xpos[b]) @ self.data.xmat[b].reshape(3, 3)
 
     def body_yaw(self, name: str) -> float:
         R = self.data.xmat[self._body(name)]

@@ -26,8 +26,7 @@ def describe(look_size: str, colour: str, noun: str) -> str:
 
 def in_footprint(sim: Sim, point: np.ndarray, body: str, half_x: float, half_y: float) -> bool:
     """Is `point` (world) within the rectangle +-half_x, +-half_y of `body`'s frame (in xy)?"""
-    T = sim.body_pose(body)
-    local = T[:3, :3].T @ (point - T[:3, 3])
+    local = sim.in_body_frame(body, point)
     return abs(local[0]) <= half_x and abs(local[1]) <= half_y
 
 
