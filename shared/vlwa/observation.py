@@ -48,24 +48,22 @@ def stack_observations(
 
 def split_views(images: Tensor) -> Tensor:
     """(B, S, 3S, 3) uint8 composite -> (B, 3, 3, S, S) float in [-1, 1] (view, channel, row, column)."""
-    B, S, W, C = images.shape
-    if W != NUM_VIEWS * S or C != 3:
-        raise ValueError(f"observation: composite must be (B, S, {NUM_VIEWS}S, 3), got {tuple(images.shape)}")
-    x = images.view(B, S, NUM_VIEWS, S, C).permute(0, 2, 4, 1, 3)
-    return x.float() / 127.5 - 1.0
+    B, S = images.shape[:2]
+    every = torch.ones(B, NUM_VIEWS, dtype=torch.bool)
+    return present_views(images, every).reshape(B, NUM_VIEWS, 3, S, S)
 
 
 def present_views(images: Tensor, present: Tensor) -> Tensor:
     """(B, S, 3S, 3) uint8 composite + (B, 3) presence -> (n, 3, S, S) float in [-1, 1], the present views
     only, in channels-last memory (the composite's own layout).
 
-    Same values as `split_views(...)[present]`, but absent views are never converted, and the convolution
-    stem runs 15% faster on channels-last input at batch 16 (its first 3-channel layer 4x; measured,
-    benchmarks/act_latency.py), with no copy into planar layout first.
+    Absent views are never converted, and the convolution stem runs 15% faster on channels-last input
+    at batch 16 (its first 3-channel layer 4x; measured, benchmarks/act_latency.py), with no copy into
+    planar layout first.
     """
-    B, S, W, C = images.shape
-    if W != NUM_VIEWS * S or C != 3:
+    if images.ndim != 4 or images.shape[2] != NUM_VIEWS * images.shape[1] or images.shape[3] != 3:
         raise ValueError(f"observation: composite must be (B, S, {NUM_VIEWS}S, 3), got {tuple(images.shape)}")
+    B, S, _, C = images.shape
     x = images.view(B, S, NUM_VIEWS, S, C).transpose(1, 2).reshape(B * NUM_VIEWS, S, S, C)[present.reshape(-1)]
     return x.permute(0, 3, 1, 2).float() / 127.5 - 1.0
 

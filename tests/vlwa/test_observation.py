@@ -27,7 +27,7 @@ def test_split_views_matches_the_composite_layout() -> None:
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(1, 4), st.integers(1, 3), st.integers(0, 2**31 - 1))
-def test_present_views_are_the_split_views_of_the_present_mask_in_channels_last(
+def test_present_views_are_the_present_views_of_the_composite_in_channels_last(
     batch: int, size_exp: int, seed: int
 ) -> None:
     S = 4 * size_exp
@@ -35,7 +35,15 @@ def test_present_views_are_the_split_views_of_the_present_mask_in_channels_last(
     images = torch.randint(0, 256, (batch, S, 3 * S, 3), dtype=torch.uint8, generator=g)
     present = torch.rand(batch, 3, generator=g) < 0.6
     x = present_views(images, present)
-    assert torch.equal(x, split_views(images).reshape(batch * 3, 3, S, S)[present.reshape(-1)])
+    # Reference: each present view sliced out of the composite by hand, channels first.
+    expected = [
+        images[b, :, v * S : (v + 1) * S].permute(2, 0, 1).float() / 127.5 - 1.0
+        for b in range(batch)
+        for v in range(3)
+        if present[b, v]
+    ]
+    assert x.shape == (len(expected), 3, S, S)
+    assert all(torch.equal(x[i], e) for i, e in enumerate(expected))
     if len(x):
         assert x.is_contiguous(memory_format=torch.channels_last)
 
