@@ -41,6 +41,19 @@ def test_cached_and_uncached_integration_agree() -> None:
     assert not torch.allclose(cached, noise)
 
 
+def test_sampling_with_autograd_matches_the_buffered_inference_path() -> None:
+    """Without autograd `sample` writes each step's keys into reused buffers; with it, it concatenates."""
+    torch.manual_seed(0)
+    expert = ActionExpert(ExpertConfig(), vlm_dim=128, wm_dim=96).eval()
+    inp = _inputs()
+    noise = torch.randn(2, 16, 130, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        buffered = expert.sample(expert.context(**inp), noise, steps=4)
+    with_grad = expert.sample(expert.context(**inp), noise, steps=4)
+    assert with_grad.requires_grad
+    assert torch.allclose(buffered, with_grad.detach(), atol=1e-6)
+
+
 def test_masked_context_tokens_do_not_matter() -> None:
     torch.manual_seed(0)
     expert = ActionExpert(ExpertConfig(layers=2), vlm_dim=128, wm_dim=96).eval()
