@@ -17,13 +17,14 @@ and the step is capped, so a far or random target moves the arm gradually instea
 
 Two solvers: ``"kkt"`` (default) solves the KKT system of this problem with MuJoCo's Jacobians and
 Cholesky factorisations (by the Schur complement of the constraint); ``"mink"`` states it with the
-`mink` library (FrameTask as an equality constraint, elbow FrameTask and PostureTask as objectives)
-and solves it as a QP. mink measures its errors as SE(3) logarithms rather than position and rotation
+`mink` library (FrameTask as an equality constraint, elbow FrameTask and PostureTask as objectives) and
+solves it as a QP. mink measures its errors as SE(3) logarithms rather than position and rotation
 vectors, so the two agree exactly on the tool step and reach the same targets, while their null-space
-(elbow) motions differ slightly (tests in tests/sim_env/test_sim_control.py). The default is the KKT solve for speed: measured 0.07 vs 0.13 ms
-per call warm, and 0.25 vs 0.40 ms CPU per arm and step inside the env loop (cold caches after
-rendering), which is the difference between meeting and missing the env's 25% overhead budget over
-raw physics + rendering (`benchmarks/sim_throughput.py`; numbers in docs/sim.md).
+(elbow) motions differ slightly (tests in tests/sim_env/test_sim_control.py). The default is the KKT
+solve for speed: measured 0.07 vs 0.13 ms per call warm, and 0.25 vs 0.40 ms CPU per arm and step inside
+the env loop (cold caches after rendering), which is the difference between meeting and missing the
+env's 25% overhead budget over raw physics + rendering (`benchmarks/sim_throughput.py`; numbers in
+docs/sim.md).
 """
 
 from __future__ import annotations
