@@ -11,7 +11,15 @@ from torch.distributions import Normal, kl_divergence
 
 from shared.vlwa.config import LAMConfig
 from shared.vlwa.diagnostics import effective_rank, linear_probe_r2
-from shared.vlwa.image_losses import free_bits_kl, gaussian_kl, l1, masked_view_mean, moving_mask, ssim
+from shared.vlwa.image_losses import (
+    box_mean,
+    free_bits_kl,
+    gaussian_kl,
+    l1,
+    masked_view_mean,
+    moving_mask,
+    ssim,
+)
 from shared.vlwa.lam import LatentActionModel, warp_views
 
 
@@ -116,6 +124,20 @@ def test_ssim_is_one_for_identical_images_and_lower_otherwise() -> None:
     x = torch.rand(2, 3, 3, 32, 32)
     assert torch.allclose(ssim(x, x), torch.ones(2, 3), atol=1e-5)
     assert (ssim(x, (x + 0.3 * torch.randn_like(x)).clamp(0, 1)) < 0.9).all()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(1, 7), st.integers(7, 20), st.integers(7, 20), st.integers(0, 2**31 - 1))
+def test_box_mean_is_the_mean_over_each_valid_window(window: int, h: int, w: int, seed: int) -> None:
+    t = torch.rand(2, 3, h, w, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    reference = torch.stack(
+        [
+            torch.stack([t[..., i : i + window, j : j + window].mean(dim=(-2, -1)) for j in range(w - window + 1)], -1)
+            for i in range(h - window + 1)
+        ],
+        -2,
+    )
+    assert torch.allclose(box_mean(t, window), reference, atol=1e-12)
 
 
 def test_moving_mask_marks_changed_pixels_only() -> None:
