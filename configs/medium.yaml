@@ -18,6 +18,9 @@
 #   600 steps, later still on the mixed corpus, whose latents start to matter only after ~500 steps); stage 3
 #   400 -> 1500 steps (with the noise-heavy flow-time schedule the policy keeps learning: 1500 steps of stage 3
 #   alone scored 17.5 / 47.5 on cube_in_bin / block_on_mat).
+# 2026-12-13, third pass (docs/results/training_medium_v3.md): biarm 15 -> 40 and human 20 -> 40 episodes per
+#   task, stage 1 reading 40 per group, frame gap 2, LAM 6000 steps: stage 1 in 1523 CPU-s, all three
+#   stage-1 targets met (LAM gap 0.48 over all sources). Stages 2-3 not rerun on the larger corpus yet.
 # Measured (docs/results/training_medium.md): stage 1 997 s wall / 392 CPU-s (load 10-12 falling to 3);
 #   stage 2 91 s and stage 3 162 s once the load fell to 1-3; evaluation 58 s for 80 trials.
 name: medium
@@ -27,12 +30,13 @@ data:
   dirs: [data/medium/arm7, data/medium/biarm, data/medium/human]
   generate:
     - {source: arm7, tasks: [cube_in_bin, block_on_mat, peg_in_hole, drawer_stow], episodes: 40, noise: 0.3, seed: 1, out: data/medium/arm7}
-    - {source: biarm, tasks: [cube_in_bin, block_on_mat, cubes_in_bin], episodes: 15, noise: 0.3, seed: 2, out: data/medium/biarm}
-    - {source: human, tasks: [cube_in_bin, block_on_mat], episodes: 20, noise: 0.3, seed: 3, out: data/medium/human}
+    - {source: biarm, tasks: [cube_in_bin, block_on_mat, cubes_in_bin], episodes: 40, noise: 0.3, seed: 2, out: data/medium/biarm}
+    - {source: human, tasks: [cube_in_bin, block_on_mat], episodes: 40, noise: 0.3, seed: 3, out: data/medium/human}
 stage1:
-  data: {sources: [arm7, biarm, human], channel: implicit, episodes_per_group: 25}
+  gap: 2
+  data: {sources: [arm7, biarm, human], channel: implicit, episodes_per_group: 40}
   frame_ae: {steps: 100, batch_size: 32, lr: 2.0e-3, warmup: 10, checkpoint_every: 50}
-  lam: {steps: 2500, batch_size: 32, lr: 1.0e-3, warmup: 30, checkpoint_every: 250}
+  lam: {steps: 6000, batch_size: 32, lr: 1.0e-3, warmup: 30, checkpoint_every: 500}
   wm: {steps: 1500, batch_size: 32, lr: 5.0e-4, warmup: 20, checkpoint_every: 250}
 stage2:
   data: {sources: [arm7, biarm, human], channel: explicit, episodes_per_group: 40, step_stride: 3}

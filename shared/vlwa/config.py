@@ -122,14 +122,14 @@ class LAMConfig:
     it only adds a change to o_t (see `shared.vlwa.lam`)."""
     max_flow_px: float = 4.0
     """Largest flow the warping decoder predicts, in pixels at `resolution`."""
-    beta: float = 1e-3
+    beta: float = 1e-4
     free_bits: float = 1.0
     """Nats per latent dimension the KL term does not charge for (batch-mean KL per dimension, clamped
     from below): without it the posterior collapsed to the prior on the mixed arm7 + biarm + human corpus
     before the decoder had learnt to use z (KL 27 -> 0.08 nats, inferred = zeroed = shuffled error)."""
     l1_weight: float = 1.0
     ssim_weight: float = 0.5
-    motion_weight: float = 2.0
+    motion_weight: float = 6.0
     depth_weight: float = 0.5
     motion_threshold: float = 0.04
     """A pixel counts as moving when any channel changes by more than this (images in [0, 1])."""

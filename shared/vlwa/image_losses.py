@@ -28,6 +28,19 @@ def masked_view_mean(per_view: Tensor, present: Tensor) -> Tensor:
     return (per_view * w).sum() / w.sum().clamp_min(1.0)
 
 
+def transition_mean(per_view: Tensor, present: Tensor) -> Tensor:
+    """(B, V) values averaged over each sample's present views, then over the samples that have any.
+
+    Every sample weighs the same whatever its number of views; `masked_view_mean` weighs every view
+    the same, so a three-view arm7 pair counts three times a one-view human pair.
+    """
+    w = present.to(per_view.dtype)
+    views = w.sum(1)
+    per_sample = (per_view * w).sum(1) / views.clamp_min(1.0)
+    has = (views > 0).to(per_view.dtype)
+    return (per_sample * has).sum() / has.sum().clamp_min(1.0)
+
+
 def l1(pred: Tensor, target: Tensor) -> Tensor:
     return (pred - target).abs().mean(dim=(2, 3, 4))
 

@@ -14,11 +14,17 @@
 - Both work at `LAMConfig.resolution` (32 px per view by default, average-pooled from the 64 px
   composite): a quarter of the work of full resolution, and the moving gripper is still visible.
 
-Loss = sum_r lambda_r l_r + beta KL, per view and averaged over present views; the KL has free bits
+Loss = sum_r lambda_r l_r + beta KL; each term is averaged over a transition's present views, then over
+the transitions (`transition_mean`: every transition weighs the same, whatever its number of views;
+weighing every view the same gave a one-view human pair a seventh of the batch's weight against
+three-view arm7 pairs, and the human latents learnt least). The KL has free bits
 (`LAMConfig.free_bits` nats per dimension are not charged; the logged "kl" is the plain KL). Default weights
-(`LAMConfig`): L1 1.0 (pixels), SSIM 0.5 (1 - SSIM, the structural stand-in for LPIPS), motion 2.0
+(`LAMConfig`): L1 1.0 (pixels), SSIM 0.5 (1 - SSIM, the structural stand-in for LPIPS), motion 6.0
 (L1 on the pixels that moved, the stand-in for optical flow: without it the loss is dominated by
-the static background), depth 0.5 (L1 on next depth / depth_scale, the geometric term), beta 1e-3.
+the static background), depth 0.5 (L1 on next depth / depth_scale, the geometric term), beta 1e-4.
+Measured on the medium corpus (2500 steps, held-out inferred / shuffled error on moving pixels, all
+sources): motion 2.0 and beta 1e-3 0.61; beta 1e-4 0.59; and motion 6.0 0.58 (with beta 1e-3 the KL sat
+at the free bits, 16 nats: the bottleneck was binding; more free bits instead did not help).
 
 After training the encoder is frozen and `encode_mean` labels transitions; the decoder is not used
 again. Observations are composites (B, S, 3S, 3) uint8 as `shared.views.composite` builds them.
@@ -43,6 +49,7 @@ from shared.vlwa.image_losses import (
     motion_l1,
     ssim,
     to_unit,
+    transition_mean,
 )
 from shared.vlwa.layers import init_convs
 from shared.vlwa.observation import NUM_VIEWS
@@ -197,9 +204,9 @@ class LatentActionModel(nn.Module):
         rgb, depth = self.decoder(x_t, z)
         pred, target, prev = composite_to_views(rgb), composite_to_views(x_t1), composite_to_views(x_t)
         terms = {
-            "l1": masked_view_mean(l1(pred, target), present),
-            "ssim": masked_view_mean(1.0 - ssim(pred, target), present),
-            "motion": masked_view_mean(motion_l1(pred, target, prev, cfg.motion_threshold), present),
+            "l1": transition_mean(l1(pred, target), present),
+            "ssim": transition_mean(1.0 - ssim(pred, target), present),
+            "motion": transition_mean(motion_l1(pred, target, prev, cfg.motion_threshold), present),
             "kl": gaussian_kl(mu, logvar).mean(),
         }
         total = (
@@ -210,7 +217,7 @@ class LatentActionModel(nn.Module):
         )
         if depth_t1 is not None:
             d_pred, d_target = composite_to_views(depth), composite_to_views(self.depth_target(depth_t1))
-            terms["depth"] = masked_view_mean(depth_l1(d_pred, d_target), present)
+            terms["depth"] = transition_mean(depth_l1(d_pred, d_target), present)
             total = total + cfg.depth_weight * terms["depth"]
         return total, terms
 

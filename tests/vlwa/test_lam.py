@@ -19,6 +19,7 @@ from shared.vlwa.image_losses import (
     masked_view_mean,
     moving_mask,
     ssim,
+    transition_mean,
 )
 from shared.vlwa.lam import LatentActionModel, warp_views
 
@@ -104,11 +105,18 @@ def test_absent_views_do_not_count_in_the_reconstruction_terms() -> None:
     changed[0, 1] = 0.0  # absent in sample 0
     changed[1, 2] = 1.0  # absent in sample 1
     for term in (l1, lambda a, b: 1.0 - ssim(a, b)):
-        assert torch.equal(
-            masked_view_mean(term(pred, target), present), masked_view_mean(term(pred, changed), present)
-        )
+        for mean in (masked_view_mean, transition_mean):
+            assert torch.equal(mean(term(pred, target), present), mean(term(pred, changed), present))
     changed[0, 0] = 0.0  # present: now it must count
     assert not torch.equal(masked_view_mean(l1(pred, target), present), masked_view_mean(l1(pred, changed), present))
+
+
+def test_transition_mean_weighs_every_transition_the_same() -> None:
+    per_view = torch.tensor([[1.0, 1.0, 1.0], [4.0, 9.0, 9.0], [7.0, 7.0, 7.0]])
+    present = torch.tensor([[True, True, True], [True, False, False], [False, False, False]])
+    # Sample 0 (three views, mean 1) and sample 1 (one view, 4) count once each; sample 2 has no view.
+    assert float(transition_mean(per_view, present)) == pytest.approx(2.5)
+    assert float(masked_view_mean(per_view, present)) == pytest.approx(7.0 / 4.0)
 
 
 def test_reconstruction_gap_reports_all_latents() -> None:
