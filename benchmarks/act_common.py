@@ -12,6 +12,7 @@ import asyncio
 import json
 import os
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -153,6 +154,8 @@ class Load:
     seconds: float = 0.0
     mean_batch: float = float("nan")
     """requests per policy batch, from the service's metrics"""
+    client_cpu_s: float = 0.0
+    """CPU time of this process (the load generator) over the run: what the clients take from the cores"""
 
     def merged(self, other: Load) -> Load:
         """Both runs as one (their seconds add up)."""
@@ -163,6 +166,7 @@ class Load:
             server_ms=self.server_ms + other.server_ms,
             errors=self.errors + other.errors,
             seconds=self.seconds + other.seconds,
+            client_cpu_s=self.client_cpu_s + other.client_cpu_s,
         )
 
     @property
@@ -213,7 +217,9 @@ async def closed_loop(
                 t = resp.timing
                 load.server_ms.append((t.decode_ms, t.queue_ms, t.model_ms, t.total_ms))
 
+    cpu0 = time.process_time()
     await asyncio.gather(*(one() for _ in range(clients)))
+    load.client_cpu_s = time.process_time() - cpu0
     load.seconds = (max(load.done) - start) if load.done else seconds
     await client.aclose()
     return load

@@ -8,7 +8,8 @@ Starts a Zenoh router, a redis-server, the central learner's weights service and
    at batch 8 and 16 (what batching can gain with this policy on this machine, whatever the server does);
 2. HTTP p50/p99 and throughput at 1, 4, 16 and 64 concurrent clients (interleaved rounds, so that a
    drift in the machine's speed hits every level alike), with the mean batch size the service reports
-   and its own timing split (decode, queue, model) at concurrency 1;
+   and its own timing split (decode, queue, model) at concurrency 1, and the CPU the load generator
+   itself takes per request (it shares the cores with the service);
 3. weight swaps under load: at 16 clients, versions uploaded beforehand are published through the weights
    service's admin API (its publisher announces them, nodes fetch them over Zenoh); every
    request in flight between a publish and the first answer from the new version counts as "during the
@@ -136,10 +137,13 @@ def main() -> None:
         if b > 1:
             gain = (b / ms) / (1 / floor)
             print(f"  in-process batch of {b}: {ms:.1f} ms = {b / ms * 1000:.0f} chunks/s, {gain:.2f}x batch 1")
-    print(f"{'clients':>8} {'p50 ms':>8} {'p99 ms':>8} {'req/s':>8} {'batch':>6} {'errors':>7}")
+    header = ("clients", "p50 ms", "p99 ms", "req/s", "batch", "errors", "client CPU ms/req")
+    print(" ".join(f"{h:>{w}}" for h, w in zip(header, (8, 8, 8, 8, 6, 7, 18), strict=True)))
     for c, r in results.items():
+        client_ms = r.client_cpu_s / max(len(r.done), 1) * 1000
         print(
             f"{c:>8} {r.pct(50):>8.1f} {r.pct(99):>8.1f} {r.throughput:>8.1f} {r.mean_batch:>6.1f} {len(r.errors):>7}"
+            f" {client_ms:>18.2f}"
         )
     dec, queue, model, total = np.median(np.array(base.server_ms), axis=0)
     print(

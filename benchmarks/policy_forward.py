@@ -4,7 +4,7 @@ Prints, in one run: the machine's measured matmul throughput (GFLOP/s, a large s
 one of the expert's own small shapes), the floating-point work of one chunk counted by
 `torch.utils.flop_counter` (matmuls, convolutions, attention), the latency that work would take at
 the measured throughput, and the measured latency (median and 10th/90th percentile) of
-`VLWAPolicy.act_batch`, plus a per-stage breakdown at batch 1. Target: batch-1 chunk <= 15 ms.
+`VLWAPolicy.act_batch`, plus a per-stage breakdown at batch 1 and 16. Target: batch-1 chunk <= 15 ms.
 
     .venv/bin/python benchmarks/policy_forward.py [--threads N] [--repeats 50]
 
@@ -68,7 +68,7 @@ def count_flops(policy: VLWAPolicy, reqs: list[ActRequest]) -> int:
 
 
 def stage_times(policy: VLWAPolicy, reqs: list[ActRequest], repeats: int) -> dict[str, float]:
-    """Median ms of each stage of one batch-1 chunk (inputs, VLM, LAC-WM features, context, Euler loop)."""
+    """Median ms of each stage of one batch of chunks (inputs, VLM, LAC-WM features, context, Euler loop)."""
     m = policy.model
     with torch.inference_mode():
         obs = policy._views(reqs)
@@ -135,8 +135,9 @@ def main() -> None:
         print(f"{row[0]:>13d} " + " ".join(f"{v:>13.3f}" for v in row[1:]))
         if batch == 1:
             b1 = med
-    stages = stage_times(policy, requests(1), args.repeats)
-    print("batch-1 stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
+    for batch in (1, 16):
+        stages = stage_times(policy, requests(batch), args.repeats if batch == 1 else max(10, args.repeats // 4))
+        print(f"batch-{batch} stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()))
     print(f"target: batch-1 chunk <= {TARGET_MS} ms -> {'met' if b1 <= TARGET_MS else 'NOT met'} ({b1:.2f} ms)")
 
 

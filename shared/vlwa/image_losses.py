@@ -48,8 +48,8 @@ def l1(pred: Tensor, target: Tensor) -> Tensor:
 def box_mean(t: Tensor, window: int) -> Tensor:
     """Mean over every `window` x `window` square of (N, C, H, W) at valid positions: (N, C, H-w+1, W-w+1).
 
-    Two depthwise 1-D convolutions; on this CPU a third of the time of `avg_pool2d` with the square
-    kernel, forward and backward (SSIM at batch 32: 62 -> 18 ms at 32 px, 333 -> 175 ms at 64 px).
+    Two depthwise 1-D convolutions: on this CPU, forward and backward, much faster than `avg_pool2d`
+    with the square kernel (which is what SSIM used before).
     """
     c = t.shape[1]
     k = torch.full((c, 1, window, 1), 1.0 / window, dtype=t.dtype, device=t.device)

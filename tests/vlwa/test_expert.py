@@ -24,11 +24,14 @@ def _inputs(batch: int = 2, seed: int = 0) -> dict[str, torch.Tensor]:
     }
 
 
-def test_cached_and_uncached_integration_agree() -> None:
+def _expert_inputs_noise(noise_seed: int) -> tuple[ActionExpert, dict[str, torch.Tensor], torch.Tensor]:
     torch.manual_seed(0)
     expert = ActionExpert(ExpertConfig(), vlm_dim=128, wm_dim=96).eval()
-    inp = _inputs()
-    noise = torch.randn(2, 16, 130, generator=torch.Generator().manual_seed(1))
+    return expert, _inputs(), torch.randn(2, 16, 130, generator=torch.Generator().manual_seed(noise_seed))
+
+
+def test_cached_and_uncached_integration_agree() -> None:
+    expert, inp, noise = _expert_inputs_noise(1)
     with torch.no_grad():
         cached = expert.sample(expert.context(**inp), noise, steps=10)
 
@@ -43,10 +46,7 @@ def test_cached_and_uncached_integration_agree() -> None:
 
 def test_sampling_with_autograd_matches_the_buffered_inference_path() -> None:
     """Without autograd `sample` writes each step's keys into reused buffers; with it, it concatenates."""
-    torch.manual_seed(0)
-    expert = ActionExpert(ExpertConfig(), vlm_dim=128, wm_dim=96).eval()
-    inp = _inputs()
-    noise = torch.randn(2, 16, 130, generator=torch.Generator().manual_seed(2))
+    expert, inp, noise = _expert_inputs_noise(2)
     with torch.no_grad():
         buffered = expert.sample(expert.context(**inp), noise, steps=4)
     with_grad = expert.sample(expert.context(**inp), noise, steps=4)
