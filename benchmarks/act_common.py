@@ -190,11 +190,12 @@ async def closed_loop(
     warmup_s: float = 1.0,
     retry_for_s: float = 0.0,
     stop: asyncio.Event | None = None,
+    load: Load | None = None,
 ) -> Load:
     """`clients` concurrent clients, each sending its next request when the last one is answered, for
-    `seconds` after `warmup_s` (or, with `stop`, until it is set)."""
+    `seconds` after `warmup_s` (or, with `stop`, until it is set). Pass `load` to watch it fill while it runs."""
     client = AsyncInferenceClient(url, limits=clients + 4, timeout_s=60.0)
-    load = Load()
+    load = Load() if load is None else load
     loop = asyncio.get_running_loop()
     start = loop.time() + warmup_s
     stop_at = start + seconds

@@ -13,7 +13,10 @@ Starts a Zenoh router, a redis-server, the central learner's weights service and
 3. weight swaps under load: at 16 clients, versions uploaded beforehand are published through the weights
    service's admin API (its publisher announces them, nodes fetch them over Zenoh); every
    request in flight between a publish and the first answer from the new version counts as "during the
-   swap" (the fetch over Zenoh, unpacking, loading and the smoke test all fall in that window).
+   swap" (the fetch over Zenoh, unpacking, loading and the smoke test all fall in that window). The
+   window ends at the first answer the load itself gets from the new version: nothing else asks the
+   service anything meanwhile (polling `/version` every 20 ms, as this script once did, slowed the
+   batches it was measuring). Then 1 and 16 clients again: a swap must leave serving as fast as before.
 
 Targets: p50 overhead over the floor <= 3 ms at concurrency 1 (the floor for this: the service's own
 median policy time in the same run, `timing.model_ms`); throughput at 16 clients >= 3x the
@@ -71,14 +74,19 @@ async def swaps(world: ActWorld, count: int, seconds_between: float) -> tuple[Lo
     loop = asyncio.get_running_loop()
     windows: list[tuple[float, float]] = []
     stop = asyncio.Event()
-    load_task = asyncio.ensure_future(closed_loop(world.url, act_request(), SWAP_CLIENTS, 0.0, warmup_s=1.0, stop=stop))
+    load = Load()
+    load_task = asyncio.ensure_future(
+        closed_loop(world.url, act_request(), SWAP_CLIENTS, 0.0, warmup_s=1.0, stop=stop, load=load)
+    )
     await asyncio.sleep(1.0 + seconds_between)
     for version in versions:
+        seen = len(load.versions)
         t_pub = loop.time()
         await asyncio.to_thread(world.publish, version)
-        while await asyncio.to_thread(world.served_version) != version:
-            await asyncio.sleep(0.02)
-        windows.append((t_pub, loop.time()))
+        while version not in load.versions[seen:]:
+            await asyncio.sleep(0.005)  # no request to the service: this only reads what the clients got
+        first = load.versions.index(version, seen)
+        windows.append((t_pub, load.done[first]))
         await asyncio.sleep(seconds_between)
     stop.set()
     return await load_task, windows
@@ -131,6 +139,7 @@ def main() -> None:
         for c, r in results.items():
             r.mean_batch = items[c] / max(batches[c], 1)
         swap_load, windows = asyncio.run(swaps(world, args.swaps, seconds_between=2.5))
+        after = {c: asyncio.run(closed_loop(world.url, act_request(), c, args.seconds / args.rounds)) for c in (1, 16)}
     base = results[1]
     print(f"\nin-process policy call (floor): p50 {floor:.1f} ms")
     for b, ms in in_process.items():
@@ -160,6 +169,10 @@ def main() -> None:
         f"same run {p99_calm:.1f} ms (the {SWAP_CLIENTS}-client run above: {results[SWAP_CLIENTS].pct(99):.1f} ms); "
         f"errors {len(swap_load.errors)}, versions seen {sorted(set(swap_load.versions))}"
     )
+    print(
+        f"after the swaps: 1 client p50 {after[1].pct(50):.1f} ms ({base.pct(50):.1f} before), "
+        f"16 clients {after[16].throughput:.1f} req/s ({results[16].throughput:.1f} before)"
+    )
     # The floor the overhead is measured against is the policy call inside the service during the same run
     # (`timing.model_ms`): the standalone floor above ran in another process at another moment, and on
     # shared cores that difference alone was larger than the target (both are printed).
@@ -173,7 +186,7 @@ def main() -> None:
     )
     print(f"  throughput 16 vs 1 client: {ratio:.2f}x (target >= 3x): {verdict(ratio >= 3)}")
     print(f"  p99 during swap / without, same run: {swap_ratio:.2f}x (target <= 2x): {verdict(swap_ratio <= 2)}")
-    errors = sum(len(r.errors) for r in results.values()) + len(swap_load.errors)
+    errors = sum(len(r.errors) for r in [*results.values(), *after.values(), swap_load])
     print(f"  errors: {errors}")
     print(f"end: {load_average()}")
 

@@ -80,6 +80,9 @@ class FollowerConfig:
     """how long one chunk request may take"""
     chunk_retries: int = 2
     """extra tries per chunk before the fetch fails"""
+    max_bytes_per_s: float | None = None
+    """fetch chunks no faster than this (None: as fast as they come). A node that serves while it fetches
+    (inference) spreads the transfer's CPU over many batches instead of stalling one"""
     query_timeout_s: float = 5.0
     """how long the catch-up query waits for the current announcement"""
     resync_interval_s: float | None = 30.0
@@ -289,8 +292,17 @@ class WeightFollower:
         parts: list[bytes] = [b""] * ann.chunks
         in_flight: deque[tuple[int, int, zenoh.Handler]] = deque()
         next_chunk = done = 0
+        started = time.monotonic()
+        rate = self.config.max_bytes_per_s
         while done < ann.chunks:
             while next_chunk < ann.chunks and len(in_flight) < self.config.window:
+                due = 0.0 if rate is None else started + next_chunk * ann.chunk_size / rate - time.monotonic()
+                if due > 0:
+                    if in_flight:
+                        break  # take what is in flight first
+                    with self._cond:
+                        if self._cond.wait_for(lambda: self._closed, due):
+                            raise FetchError("follower closed during the fetch")
                 in_flight.append((next_chunk, 0, self._request(m.sha256, next_chunk)))
                 next_chunk += 1
             index, attempt, handler = in_flight.popleft()

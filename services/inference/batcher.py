@@ -8,6 +8,10 @@ batches of N instead of settling into two alternating half batches (measured at 
 threads: mean batch 9.5 and 164 req/s before, see benchmarks/act_latency.py; the policy runs a batch of
 16 at 1.4x the rate of a batch of 8 on this machine). The batch function runs on a single worker thread,
 never on the event loop.
+
+`call(fn)` runs other work on that thread (the inference service builds new weights there): at most one
+call between two batches, so work split into several calls holds up any one batch by one piece of it;
+when no requests wait, queued calls run one after the other.
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -25,6 +31,7 @@ log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 R = TypeVar("R")
+V = TypeVar("V")
 
 
 @dataclass
@@ -32,6 +39,10 @@ class _Pending(Generic[T, R]):
     item: T
     future: asyncio.Future[tuple[R, float]]
     enqueued: float
+
+
+_WAKE = object()
+"""Put in the request queue by `call`, to wake an idle collector; never part of a batch."""
 
 
 class Batcher(Generic[T, R]):
@@ -51,22 +62,55 @@ class Batcher(Generic[T, R]):
         self.max_wait_s = max_wait_s
         self._run = run
         self._on_batch = on_batch
-        self._queue: asyncio.Queue[_Pending[T, R]] | None = None
+        self._queue: asyncio.Queue[_Pending[T, R] | object] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self._task: asyncio.Task[None] | None = None
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+        self._calls: deque[tuple[Callable[[], object], Future[object]]] = deque()
+        self._calls_lock = threading.Lock()
         self._expected = 1
         """requests in play when the last batch finished: how many the next one waits for"""
 
     def start(self) -> None:
         self._queue = asyncio.Queue()
-        self._task = asyncio.get_running_loop().create_task(self._collect(), name="batcher")
+        self._loop = asyncio.get_running_loop()
+        self._task = self._loop.create_task(self._collect(), name="batcher")
 
     async def stop(self) -> None:
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
+        with self._calls_lock:
+            calls, self._calls = list(self._calls), deque()
+        for _, future in calls:
+            future.cancel()
         self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def call(self, fn: Callable[[], V]) -> Future[V]:
+        """Run `fn` on the batch thread, between two batches (never alongside one); from any thread."""
+        if self._loop is None or self._queue is None:
+            raise RuntimeError("batcher not started")
+        future: Future[V] = Future()
+        with self._calls_lock:
+            self._calls.append((fn, future))  # type: ignore[arg-type]
+        self._loop.call_soon_threadsafe(self._queue.put_nowait, _WAKE)
+        return future
+
+    async def _run_call(self) -> None:
+        """One queued call on the batch thread, its outcome into its future."""
+        with self._calls_lock:
+            if not self._calls:
+                return
+            fn, future = self._calls.popleft()
+        if not future.set_running_or_notify_cancel():
+            return
+        try:
+            result = await asyncio.get_running_loop().run_in_executor(self._executor, fn)
+        except Exception as exc:
+            future.set_exception(exc)
+        else:
+            future.set_result(result)
 
     @property
     def queued(self) -> int:
@@ -84,21 +128,29 @@ class Batcher(Generic[T, R]):
         queue = self._queue
         loop = asyncio.get_running_loop()
         while True:
-            batch = [await queue.get()]
+            if self._calls and queue.empty():
+                await self._run_call()  # idle: queued calls run now, one at a time
+                continue
+            first = await queue.get()
+            if not isinstance(first, _Pending):
+                continue  # a wake-up: the loop head runs the call
+            pending: list[_Pending[T, R]] = [first]
             target = min(self.max_batch, self._expected)
             deadline = loop.time() + self.max_wait_s
-            while len(batch) < self.max_batch:
-                if queue.empty() and len(batch) >= target:
+            while len(pending) < self.max_batch:
+                if queue.empty() and len(pending) >= target:
                     break
                 try:
                     if queue.empty():
-                        batch.append(await asyncio.wait_for(queue.get(), deadline - loop.time()))
+                        got = await asyncio.wait_for(queue.get(), deadline - loop.time())
                     else:
-                        batch.append(queue.get_nowait())
+                        got = queue.get_nowait()
                 except TimeoutError:
                     break
+                if isinstance(got, _Pending):
+                    pending.append(got)
             # Requests whose clients went away are not worth computing.
-            batch = [p for p in batch if not p.future.done()]
+            batch = [p for p in pending if not p.future.done()]
             if not batch:
                 continue
             started = time.perf_counter()
@@ -119,3 +171,4 @@ class Batcher(Generic[T, R]):
                     p.future.set_exception(r)
                 else:
                     p.future.set_result((r, started - p.enqueued))
+            await self._run_call()  # at most one call between two batches

@@ -4,17 +4,28 @@
 node: HTTP answers at once (readyz 503), the weight followers ask for the currently announced version
 and, if there is one, it is loaded before anything is served; only without one (or after
 `startup_wait_s`) does the start-up policy (checkpoint or random init) serve.
+
+Every torch call of the service runs on the batcher's one thread (`on_policy_thread`): building and
+smoke-testing new weights too, between batches. With more than one torch thread, OpenMP gives each
+thread that has run parallel work a team of its own, and while two teams exist on a machine with no
+spare core it stops letting idle workers spin: measured on 2 cores with 2 torch threads, a service
+whose weight follower had built its standby policies answered one client in 58.9 ms instead of 15.2 ms,
+and 16 clients at 100.9 instead of 189.1 req/s, until it restarted (benchmarks/act_latency.py, the
+"after the swaps" line, on the code before this rule).
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import itertools
 import logging
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
+from typing import TypeVar
 
 import torch
 import zenoh
@@ -33,6 +44,7 @@ from shared.weight_sync import FollowerConfig, WeightFollower
 
 log = logging.getLogger(__name__)
 ROLE = "inference"
+T = TypeVar("T")
 
 
 class Runtime:
@@ -44,13 +56,13 @@ class Runtime:
         self._key = secret.get_secret_value().encode()
         self.metrics = Metrics()
         self.slot = ModelSlot()
-        self.intake = WeightIntake(self.slot, self.metrics, settings.work_dir, settings.loader_nice)
         self.batcher: Batcher[Job, Outcome] = Batcher(
             self._run_batch,
             max_batch=settings.max_batch,
             max_wait_s=settings.max_wait_ms / 1000,
             on_batch=self._observe_batch,
         )
+        self.intake = WeightIntake(self.slot, self.metrics, self.on_policy_thread, loader_nice=settings.loader_nice)
         self.decode_pool = ThreadPoolExecutor(settings.decode_threads, thread_name_prefix="decode")
         self.requests = 0
         self._batch_ids = itertools.count(1)
@@ -65,12 +77,13 @@ class Runtime:
 
     async def start(self) -> None:
         s = self.settings
-        if s.torch_threads is not None:
-            torch.set_num_threads(s.torch_threads)
-        self.session = await asyncio.to_thread(open_session, s.zenoh)
         self.batcher.start()
+        if s.torch_threads is not None:
+            await asyncio.wrap_future(self.batcher.call(functools.partial(torch.set_num_threads, s.torch_threads)))
+        self.session = await asyncio.to_thread(open_session, s.zenoh)
         if s.checkpoint is not None:
-            self.slot.serve(await asyncio.to_thread(startup_policy, s.checkpoint, s.random_seed))
+            start = functools.partial(startup_policy, s.checkpoint, s.random_seed)
+            self.slot.serve(await asyncio.wrap_future(self.batcher.call(start)))
             self._observe_served()
         self._heartbeats = Heartbeats(self.session, ROLE, s.node_id, self.heartbeat, s.heartbeat_interval_s)
         self._startup = threading.Thread(target=self._follow_weights, name="weights-startup", daemon=True)
@@ -93,7 +106,10 @@ class Runtime:
     def _follow_weights(self) -> None:
         s, session = self.settings, self.session
         assert session is not None
-        config = FollowerConfig(chunk_timeout_s=s.chunk_timeout_s, resync_interval_s=s.weights_resync_s)
+        rate = None if s.weights_fetch_mb_s is None else s.weights_fetch_mb_s * 1e6
+        config = FollowerConfig(
+            chunk_timeout_s=s.chunk_timeout_s, resync_interval_s=s.weights_resync_s, max_bytes_per_s=rate
+        )
         store = None if s.artifact_dir is None else ArtifactStore(s.artifact_dir, writer=s.node_id)
         intake = self.intake
         try:
@@ -120,11 +136,15 @@ class Runtime:
         if self._closing.is_set():
             return
         if self.slot.served is None:
-            if self.slot.serve_if_empty(startup_policy(None, s.random_seed)):
+            if self.slot.serve_if_empty(self.on_policy_thread(functools.partial(startup_policy, None, s.random_seed))):
                 log.warning("no VLWA version announced: serving a random init (version 0) until one is")
             self._observe_served()
 
     # ----- serving -------------------------------------------------------------------------------
+
+    def on_policy_thread(self, fn: Callable[[], T]) -> T:
+        """Run `fn` on the batch thread between batches and wait for it (from any thread but that one)."""
+        return self.batcher.call(fn).result()
 
     def _run_batch(self, jobs: list[Job]) -> list[Outcome | Exception]:
         served = self.slot.served

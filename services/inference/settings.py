@@ -55,10 +55,15 @@ class InferenceSettings(BaseSettings):
         30.0, gt=0, description="re-ask for the current weight announcement this often (catch-up after a miss)"
     )
     chunk_timeout_s: float = Field(10.0, gt=0, description="how long one weight-blob chunk request may take")
+    weights_fetch_mb_s: float | None = Field(
+        50.0,
+        gt=0,
+        description="fetch new weights no faster than this many MB/s, so that the transfer's CPU is spread over "
+        "many batches instead of stalling one (None: as fast as the network gives them)",
+    )
     artifact_dir: Path | None = Field(
         None, description="shared artifact store to read weight blobs from first (else fetched over Zenoh)"
     )
-    work_dir: Path | None = Field(None, description="where announced checkpoints are unpacked (default: temp)")
     public_url: str | None = Field(None, description="URL announced in heartbeats (default http://host:port)")
     zenoh: ZenohSettings = Field(default_factory=ZenohSettings)
     # Never on the command line (it would show in `ps`): environment or TANDEM_SECRETS_FILE only.

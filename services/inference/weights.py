@@ -1,23 +1,24 @@
 """Versioned weights into the model slot: the start-up policy, announced VLWA versions, residual adapters.
 
 `WeightFollower` (shared.weight_sync) does the fetching and all the checks (signatures, sequence, sha256)
-on its own worker thread and hands over verified bytes. Here they are unpacked and loaded into a
-standby policy, smoke-tested on one dummy request, and only then swapped in (between batches, see
-`serving`). Anything that fails on the way leaves the current version serving; the follower counts
+on its own worker thread and hands over verified bytes. Here they are unpacked on that thread; the
+standby policy is built, smoke-tested on one dummy request per embodiment and swapped in on the batch
+thread, in steps that batches run between (the service runs every torch call on that thread: see
+`runtime`). Anything that fails on the way leaves the current version serving; the follower counts
 and logs it, and `on_failure` counts it in this app's metrics too.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
-import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 
@@ -34,6 +35,9 @@ from shared.weight_sync import Loaded
 log = logging.getLogger(__name__)
 
 Kind = Literal["vlwa", "residual"]
+T = TypeVar("T")
+OnPolicyThread = Callable[[Callable[[], T]], T]
+"""Runs a function on the batch thread between batches and returns its result (`Runtime.on_policy_thread`)."""
 
 
 SMOKE_FLOW_STEPS = 2
@@ -41,13 +45,13 @@ SMOKE_FLOW_STEPS = 2
 while a swap shares the cores with serving."""
 
 
-def smoke_test(policy: VLWAPolicy) -> None:
+def smoke_test(policy: VLWAPolicy, embodiments: Iterable[str] = EMBODIMENTS) -> None:
     """One chunk per embodiment on blank views; raises unless every output is finite and of the right shape."""
     size = policy.config.vlm.vision.image_size
     blank = np.zeros((size, size, 3), np.uint8)
     requests = [
         PolicyRequest(dict.fromkeys(emb.views, blank), "smoke test", np.zeros(emb.native_dim), name)
-        for name, emb in EMBODIMENTS.items()
+        for name, emb in ((n, EMBODIMENTS[n]) for n in embodiments)
     ]
     for req, res in zip(requests, policy.act_batch(requests, steps=SMOKE_FLOW_STEPS), strict=True):
         H, d = policy.config.expert.horizon, EMBODIMENTS[req.embodiment].native_dim
@@ -69,11 +73,18 @@ def startup_policy(checkpoint: Path | None, seed: int) -> Served:
 class WeightIntake:
     """The follower callbacks of one app: VLWA versions and residual adapters into `slot`."""
 
-    def __init__(self, slot: ModelSlot, metrics: Metrics, work_dir: Path | None = None, loader_nice: int = 0) -> None:
+    def __init__(
+        self,
+        slot: ModelSlot,
+        metrics: Metrics,
+        on_policy_thread: OnPolicyThread,
+        *,
+        loader_nice: int = 0,
+    ) -> None:
         self.slot = slot
+        self.on_policy_thread = on_policy_thread
         self.loader_nice = loader_nice
         self.metrics = metrics
-        self.work_dir = work_dir
         self.failures: list[str] = []
         self._lock = threading.Lock()
         self._events = threading.Condition(self._lock)
@@ -82,21 +93,21 @@ class WeightIntake:
 
     def load_vlwa(self, manifest: WeightManifest, blob: bytes) -> None:
         if self.loader_nice:
-            # Serving keeps the cores while a standby loads (Linux niceness is per thread; this one only
-            # fetches and loads weights).
+            # Serving keeps the cores while the blob is fetched and unpacked (Linux niceness is per
+            # thread; this one only does that).
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.loader_nice)
         t0 = time.perf_counter()
-        if self.work_dir is not None:
-            self.work_dir.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix=f"vlwa-v{manifest.version}-", dir=self.work_dir) as d:
-            # A throwaway directory: plain writes, no fsync (unlike `unbundle`, which writes for keeps).
-            for rel, data in read_bundle(blob).items():
-                path = Path(d) / rel
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(data)
-            policy = VLWAPolicy.load(Path(d))  # reads everything into memory; the directory can go
-        smoke_test(policy)
-        previous = self.slot.serve(Served(policy, manifest.version, "announced", time.time(), manifest))
+        # The follower has checked the whole blob against the signed manifest: no per-file hashes.
+        files = read_bundle(blob, check_files=False)
+        # Each step is a call of its own on the batch thread, so batches run between them: a swap
+        # holds up any one batch by its longest step (building the networks), not by all of them.
+        run = self.on_policy_thread
+        networks = run(functools.partial(VLWAPolicy.networks_for, files))
+        policy = run(functools.partial(VLWAPolicy.from_files, files, networks=networks))
+        for name in EMBODIMENTS:
+            run(functools.partial(smoke_test, policy, [name]))
+        served = Served(policy, manifest.version, "announced", time.time(), manifest)
+        previous = run(functools.partial(self.slot.serve, served))
         self.metrics.served_version.set(manifest.version)
         self.metrics.swaps.labels("vlwa").inc()
         log.info(
@@ -105,8 +116,11 @@ class WeightIntake:
         )  # fmt: skip
 
     def load_adapter(self, manifest: WeightManifest, blob: bytes) -> None:
-        actor = from_blob(blob)
-        self.slot.add_adapter(manifest.name, Adapter(actor, manifest.version, manifest.trained_against, time.time()))
+        def build_add() -> None:
+            adapter = Adapter(from_blob(blob), manifest.version, manifest.trained_against, time.time())
+            self.slot.add_adapter(manifest.name, adapter)
+
+        self.on_policy_thread(build_add)
         self.metrics.swaps.labels("residual").inc()
         log.info("residual adapter %s v%d loaded", manifest.name, manifest.version)
 

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load, load_file, save_file
 from torch import Tensor, nn
 
 from shared.vlwa.config import FrameAEConfig, LAMConfig, WMConfig, from_dict, to_dict
@@ -41,12 +41,26 @@ def read_manifest(directory: Path, kind: str) -> dict[str, Any]:
     path = Path(directory) / MANIFEST
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint manifest at {path}")
-    manifest = json.loads(path.read_text())
-    if manifest.get("format") != FORMAT:
-        raise ValueError(f"{path}: format {manifest.get('format')!r}, expected {FORMAT!r}")
+    return parse_manifest(path.read_text(), kind, str(path))
+
+
+def parse_manifest(text: str | bytes, kind: str, where: str) -> dict[str, Any]:
+    """A manifest's JSON, checked for the format and the `kind` of checkpoint (`where` names it in errors)."""
+    manifest = json.loads(text)
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        got = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
+        raise ValueError(f"{where}: format {got!r}, expected {FORMAT!r}")
     if manifest.get("kind") != kind:
-        raise ValueError(f"{path}: holds a {manifest.get('kind')!r} checkpoint, expected {kind!r}")
+        raise ValueError(f"{where}: holds a {manifest.get('kind')!r} checkpoint, expected {kind!r}")
     return manifest
+
+
+def weights_from_bytes(data: bytes, manifest: dict[str, Any], where: str) -> dict[str, Tensor]:
+    """The weights of a checkpoint held in memory, after checking them against the manifest's hash."""
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != manifest["weights_sha256"]:
+        raise ValueError(f"{where}: sha256 {digest} does not match the manifest's {manifest['weights_sha256']}")
+    return load(data)
 
 
 def load_weights(directory: Path, manifest: dict[str, Any]) -> dict[str, Tensor]:

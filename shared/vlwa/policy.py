@@ -30,7 +30,15 @@ from torch import Tensor, nn
 from shared.canonical import CANONICAL_DIM
 from shared.embodiments import EMBODIMENTS, get_embodiment
 from shared.vlwa.action_space import ActionSpace
-from shared.vlwa.checkpoint import load_weights, read_manifest, save_checkpoint
+from shared.vlwa.checkpoint import (
+    MANIFEST,
+    WEIGHTS,
+    load_weights,
+    parse_manifest,
+    read_manifest,
+    save_checkpoint,
+    weights_from_bytes,
+)
 from shared.vlwa.config import PolicyConfig, from_dict, to_dict
 from shared.vlwa.expert import ActionExpert
 from shared.vlwa.fast import FASTTokenizer
@@ -352,14 +360,58 @@ class VLWAPolicy:
 
     @classmethod
     def load(cls, directory: Path) -> VLWAPolicy:
+        """The policy saved in `directory` (by `save`)."""
         directory = Path(directory)
         manifest = read_manifest(directory, "policy")
+        fast = manifest["fast_tokenizer"]
+        return cls._assemble(
+            manifest,
+            load_weights(directory, manifest),
+            (directory / manifest["text_tokenizer"]).read_text(),
+            None if fast is None else (directory / fast).read_text(),
+        )
+
+    @staticmethod
+    def networks_for(files: Mapping[str, bytes]) -> PolicyModel:
+        """Untrained networks of the architecture of a checkpoint in memory, for `from_files(networks=...)`."""
+        manifest = parse_manifest(_checkpoint_file(files, MANIFEST), "policy", "checkpoint in memory")
+        return PolicyModel(from_dict(PolicyConfig, manifest["config"]))
+
+    @classmethod
+    def from_files(cls, files: Mapping[str, bytes], *, networks: PolicyModel | None = None) -> VLWAPolicy:
+        """The policy of a checkpoint held in memory, {file name: bytes} (what `shared.artifacts.read_bundle`
+        gives for a bundled checkpoint directory). `networks` (from `networks_for`) lets a caller build the
+        networks, the costly part, at a moment of its choosing (the inference service: between two batches)."""
+        where = "checkpoint in memory"
+        manifest = parse_manifest(_checkpoint_file(files, MANIFEST), "policy", where)
+        fast = manifest["fast_tokenizer"]
+        return cls._assemble(
+            manifest,
+            weights_from_bytes(_checkpoint_file(files, WEIGHTS), manifest, where),
+            _checkpoint_file(files, manifest["text_tokenizer"]).decode(),
+            None if fast is None else _checkpoint_file(files, fast).decode(),
+            networks,
+        )
+
+    @classmethod
+    def _assemble(
+        cls,
+        manifest: dict[str, Any],
+        weights: dict[str, Tensor],
+        text_json: str,
+        fast_json: str | None,
+        networks: PolicyModel | None = None,
+    ) -> VLWAPolicy:
         config = from_dict(PolicyConfig, manifest["config"])
-        model = PolicyModel(config)
-        model.load_state_dict(load_weights(directory, manifest))
-        text = TextTokenizer.load(directory / manifest["text_tokenizer"])
-        fast = None
-        if manifest["fast_tokenizer"] is not None:
-            fast = FASTTokenizer.load(config.fast, directory / manifest["fast_tokenizer"])
+        model = PolicyModel(config) if networks is None else networks
+        model.load_state_dict(weights)  # strict: networks of another architecture fail here
+        fast = None if fast_json is None else FASTTokenizer.from_json(config.fast, fast_json)
         info = PolicyInfo(manifest["version"], manifest["parent_version"], manifest["data_summary"])
-        return cls(config, model, text, Normalizer.from_dict(manifest["normalizer"]), fast_tokenizer=fast, info=info)
+        normalizer = Normalizer.from_dict(manifest["normalizer"])
+        return cls(config, model, TextTokenizer.from_json(text_json), normalizer, fast_tokenizer=fast, info=info)
+
+
+def _checkpoint_file(files: Mapping[str, bytes], name: str) -> bytes:
+    if name not in files:
+        raise ValueError(f"checkpoint in memory: no {name} (has {sorted(files)})")
+    return files[name]

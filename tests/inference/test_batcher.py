@@ -119,3 +119,104 @@ def test_closed_loop_clients_converge_to_full_batches_instead_of_alternating_hal
     sizes = [len(b) for b in rec.batches]
     assert sum(sizes) == 48
     assert sizes[2:-1] == [8] * (len(sizes) - 3), sizes  # after the two start-up batches, full ones
+
+
+class Log:
+    """What ran on the batch thread, in order: ("batch", items) and ("call", name)."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, object]] = []
+        self.threads: set[int] = set()
+        self.gate = threading.Event()
+        self.gate.set()
+        self.entered = threading.Event()
+
+    def run(self, items: Sequence[int]) -> list[int]:
+        self.entered.set()
+        self.gate.wait()
+        self.threads.add(threading.get_ident())
+        self.events.append(("batch", list(items)))
+        return [x * 10 for x in items]
+
+    def call(self, name: str, fail: bool = False) -> str:
+        self.threads.add(threading.get_ident())
+        self.events.append(("call", name))
+        if fail:
+            raise RuntimeError(f"{name} failed")
+        return name.upper()
+
+
+def test_calls_run_on_the_batch_thread_one_between_two_batches() -> None:
+    log = Log()
+    log.gate.clear()
+
+    async def client(batcher: Batcher, x: int) -> None:
+        for _ in range(5):
+            await batcher.submit(x)
+
+    async def scenario() -> list[object]:
+        batcher = Batcher(log.run, max_batch=8, max_wait_s=1.0)
+        batcher.start()
+        clients = [asyncio.ensure_future(client(batcher, x)) for x in range(4)]
+        while not log.entered.is_set():  # the first batch is running (and held)
+            await asyncio.sleep(0.001)
+        calls = [batcher.call(lambda n=n: log.call(n)) for n in ("a", "b", "c")]
+        log.gate.set()
+        await asyncio.gather(*clients)
+        results = [await asyncio.wrap_future(c) for c in calls]
+        await batcher.stop()
+        return results
+
+    assert asyncio.run(scenario()) == ["A", "B", "C"]
+    kinds = [kind for kind, _ in log.events]
+    assert kinds.count("call") == 3 and kinds.count("batch") >= 4
+    first_calls = [i for i, k in enumerate(kinds) if k == "call"]
+    # Requests kept coming, so each call waited for a batch of its own: never two calls in a row.
+    assert all(kinds[i + 1] == "batch" for i in first_calls[:-1]), kinds
+    assert len(log.threads) == 1  # batches and calls share the one batch thread
+
+
+def test_calls_run_while_idle_and_their_errors_reach_the_caller() -> None:
+    log = Log()
+
+    async def scenario() -> tuple[str, BaseException | None]:
+        batcher = Batcher(log.run, max_batch=4, max_wait_s=0.01)
+        batcher.start()
+        # From another thread, as the weight followers call it; no request is ever submitted.
+        ok = await asyncio.to_thread(lambda: batcher.call(lambda: log.call("idle")).result(timeout=10))
+        bad = batcher.call(lambda: log.call("broken", fail=True))
+        error = None
+        try:
+            await asyncio.wrap_future(bad)
+        except RuntimeError as exc:
+            error = exc
+        await batcher.stop()
+        return ok, error
+
+    ok, error = asyncio.run(scenario())
+    assert ok == "IDLE"
+    assert isinstance(error, RuntimeError) and "broken failed" in str(error)
+    assert [kind for kind, _ in log.events] == ["call", "call"]
+
+
+def test_stop_cancels_calls_that_have_not_run() -> None:
+    log = Log()
+    log.gate.clear()
+
+    async def scenario() -> bool:
+        batcher = Batcher(log.run, max_batch=4, max_wait_s=0.0)
+        batcher.start()
+        request = asyncio.ensure_future(batcher.submit(1))
+        while not log.entered.is_set():
+            await asyncio.sleep(0.001)
+        pending = batcher.call(lambda: log.call("never"))
+        # stop() waits for the batch thread, so the held batch is let go from another thread.
+        release = threading.Timer(0.05, log.gate.set)
+        release.start()
+        await batcher.stop()
+        release.join()
+        request.cancel()
+        return pending.cancelled()
+
+    assert asyncio.run(scenario())
+    assert ("call", "never") not in log.events

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from shared.artifacts import bundle, read_bundle
 from shared.canonical import slot as slot_slice
 from shared.chunks import canonicalize_chunk
 from shared.embodiments import EMBODIMENTS, get_embodiment
@@ -150,6 +151,29 @@ def test_save_load_reproduces_outputs_exactly(policy, random_views, random_state
     ):
         assert np.array_equal(a.native, b.native) and np.array_equal(a.embedding, b.embedding)
         assert b.version == "v7"
+
+
+def test_a_bundled_checkpoint_loads_from_memory_as_from_disk(policy, random_views, random_state, rng, tmp_path) -> None:
+    policy.save(tmp_path / "ckpt")
+    files = read_bundle(bundle(tmp_path / "ckpt"))
+    from_disk = VLWAPolicy.load(tmp_path / "ckpt")
+    from_memory = VLWAPolicy.from_files(files, networks=VLWAPolicy.networks_for(files))
+    requests = _requests(rng, random_views, random_state)
+    disk, memory = (p.act_batch(requests, generator=_gen(5)) for p in (from_disk, from_memory))
+    for a, b in zip(disk, memory, strict=True):
+        assert np.array_equal(a.native, b.native) and np.array_equal(a.embedding, b.embedding)
+    with pytest.raises(ValueError, match="sha256"):
+        VLWAPolicy.from_files({**files, "weights.safetensors": files["weights.safetensors"][:-1] + b"\0"})
+    with pytest.raises(ValueError, match=r"no manifest\.json"):
+        VLWAPolicy.from_files({k: v for k, v in files.items() if k != "manifest.json"})
+    other = VLWAPolicy.networks_for(read_bundle(_saved(VLWAPolicy.random_init(PolicyConfig(wm=None)), tmp_path / "b")))
+    with pytest.raises(RuntimeError, match="state_dict"):  # networks of another architecture
+        VLWAPolicy.from_files(files, networks=other)
+
+
+def _saved(policy: VLWAPolicy, directory) -> bytes:
+    policy.save(directory)
+    return bundle(directory)
 
 
 @pytest.mark.parametrize(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from typing import TYPE_CHECKING, Any
 
 import pytest
@@ -66,6 +67,23 @@ def test_publish_and_rollback_reach_the_follower(world: SyncWorld) -> None:
     assert loaded is not None and (loaded.manifest.version, loaded.sequence, loaded.reason) == (1, 3, "rollback")
     assert (loaded.via, loaded.source) == ("announce", "zenoh")
     assert follower.counts["loaded"] == 3
+    follower.close()
+
+
+def test_a_rate_limited_fetch_spreads_the_chunks_and_delivers_the_blob_intact(world: SyncWorld) -> None:
+    rate = 160_000.0  # bytes/s: about ten 16 KiB chunks a second
+    loader = Recorder()
+    config = FollowerConfig(chunk_timeout_s=3.0, resync_interval_s=None, max_bytes_per_s=rate)
+    arrivals: list[float] = []
+    follower = WeightFollower(
+        world.session(), world.key, loader, config=config, on_progress=lambda *_: arrivals.append(time.monotonic())
+    ).start()
+    published = time.monotonic()
+    ann = world.publisher.publish_blob(world.blob(200_000, seed=1))
+    world.wait_until(lambda: loader.versions == [1], what="v1 loaded")  # the Recorder checks the sha256
+    assert len(arrivals) == ann.chunks > 8
+    # Chunk k is not asked for before k * chunk_size / rate after the fetch began (which was after publishing).
+    assert arrivals[-1] - published >= (ann.chunks - 1) * ann.chunk_size / rate
     follower.close()
 
 
