@@ -74,6 +74,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--explore-std", type=float, default=0.3, help="explore-mode residual noise (fraction of bound)")
     p.add_argument("--utd", type=float, default=2.0, help="gradient updates per rollout transition")
     p.add_argument("--stall-decisions", type=int, default=6, help="the simulated operator takes over after")
+    p.add_argument(
+        "--operator-hold", choices=("subtask", "episode"), default="subtask",
+        help="the simulated operator drives to the end of the subtask, or of the task",
+    )  # fmt: skip
+    p.add_argument("--operator-budget", type=int, default=60, help="most env steps one takeover drives")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/inner_loop"))
     return p.parse_args()
@@ -120,6 +125,7 @@ def main() -> None:
                     "--num-envs", str(args.envs), "--episodes", str(per_env), "--tasks", json.dumps([args.task]),
                     "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
                     "--image-size", str(image_size), "--operator.stall-decisions", str(args.stall_decisions),
+                    "--operator.hold", args.operator_hold, "--operator.budget-steps", str(args.operator_budget),
                 ]
             )  # fmt: skip
             summaries = stack.summaries()

@@ -6,6 +6,7 @@ import re
 import socket
 import zlib
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
@@ -31,6 +32,12 @@ class OperatorSettings(BaseSettings):
     stray_margin_m: float = Field(0.10, ge=0, description="how far (m) beyond the table workspace a tool may go")
     stray_max_z_m: float = Field(0.40, gt=0, description="highest tool position (m) before it counts as straying")
     budget_steps: int = Field(60, ge=1, description="most env steps one takeover may drive")
+    hold: Literal["subtask", "episode"] = Field(
+        "subtask",
+        description="how long a takeover drives: until the current subtask is done (then the policy tries the "
+        "rest), or until the task succeeds (every takeover then ends in a success the replay buffer can learn "
+        "from, within budget_steps)",
+    )
     cooldown_decisions: int = Field(
         3, ge=0, description="decisions to leave the policy alone after a release or a failed takeover"
     )

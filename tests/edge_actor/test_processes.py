@@ -355,8 +355,10 @@ def test_a_real_rollout_worker_feeds_the_edge_and_its_simulated_operator_takes_o
         record = until(lambda: (e := http.get("/episodes").json()) and e[-1], 180, "the worker's episode summary")
         assert record["summary"]["env_id"] == "sim-0.0" and record["summary"]["interventions"] >= 1
         assert record["segments"] and record["forwarded"]
+        # The worker sends the summary, then releases a takeover the episode ended under.
+        until(lambda: http.get("/envs").json()[0]["takeover"] is None, 30, "the operator's takeover released")
         (env,) = http.get("/envs").json()
-        assert (env["env_id"], env["worker"], env["task"], env["takeover"]) == ("sim-0.0", "sim-0", "cube_in_bin", None)
+        assert (env["env_id"], env["worker"], env["task"]) == ("sim-0.0", "sim-0", "cube_in_bin")
         until(lambda: not worker.alive(), 60, "the worker done with its one episode")
 
         def counted() -> tuple[dict[str, Any], dict[str, float]] | None:

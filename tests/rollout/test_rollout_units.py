@@ -16,7 +16,7 @@ from pydantic import ValidationError
 from services.sim_env import TASKS, make_env
 from services.sim_env.expert import Expert
 from services.sim_env.rollout.control import ControlState
-from services.sim_env.rollout.operator import outside_workspace
+from services.sim_env.rollout.operator import EdgeOperatorAPI, SimOperator, outside_workspace
 from services.sim_env.rollout.reward import decision_reward
 from services.sim_env.rollout.slot import episode_seed
 from services.sim_env.rollout.stages import PHASES, TASK_STAGES, current_phase, phase_of, resume_segment
@@ -27,7 +27,7 @@ from services.sim_env.rollout.transitions import (
     knot_interpolation,
     knot_residual,
 )
-from services.sim_env.settings import SimSettings
+from services.sim_env.settings import OperatorSettings, SimSettings
 from shared.residual import ResidualActor, ResidualConfig, interpolation_matrix
 from shared.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
 from shared.schemas.transition import ObsRef, Transition
@@ -236,3 +236,22 @@ def test_transition_queue_sends_each_transition_with_the_next_start() -> None:
     assert dropped is not None and dropped.step == 1 and q.pending is None
     last = q.hold(_transition(2, done=True))
     assert last is not None and last.next_state is None and q.pending is None
+
+
+@pytest.mark.parametrize("hold", ["subtask", "episode"])
+def test_the_simulated_operator_holds_a_takeover_for_its_subtask_or_the_episode(hold: str) -> None:
+    env = make_env("arm7", "cube_in_bin", image_size=16, seed=3)
+    env.reset()
+    api = EdgeOperatorAPI("http://127.0.0.1:9", None, timeout_s=0.1)  # begin/after_step never call it
+    op = SimOperator(env, "sim-0.0", api, OperatorSettings(hold=hold, budget_steps=500))
+    op.begin()
+    while op.driving:
+        *_, terminated, truncated, info = env.step(op.action())
+        if op.after_step() or terminated or truncated:
+            break
+    assert op.release_due
+    if hold == "subtask":  # released once the pick is done, with the carry left to the policy
+        assert info["subtasks_done"][0] and not info["success"]
+    else:
+        assert info["success"]
+    api.close()

@@ -10,7 +10,8 @@ A takeover goes through the edge actor's operator API (``POST /operator/takeover
 ``sim-operator``), so it is authenticated, audited and visible like a human's; the worker executes the
 expert only once the edge's Takeover command has come back on the control key. The expert re-plans
 from the current state, starting at the current subtask (`stages.resume_segment`), and drives until
-that subtask is done or `budget_steps` env steps are spent; then the operator releases through
+that subtask is done (`hold="subtask"`) or the task succeeds (`hold="episode"`), or `budget_steps` env
+steps are spent; then the operator releases through
 ``POST /operator/release``. If the API cannot be reached the operator does not take over (never
 silently): it logs, counts ``api_failures`` and waits `cooldown_decisions` before trying again.
 """
@@ -169,12 +170,14 @@ class SimOperator:
         return self.expert.act()
 
     def after_step(self) -> bool:
-        """After each expert step: True once the takeover's goal is met (subtask done, budget, plan over)."""
+        """After each expert step: True once the takeover's goal is met (its subtask done or, holding the
+        episode, the task; the budget spent; the plan over)."""
         info = self.env.last_info
         assert info is not None and self.expert is not None
+        subtask_done = int(info["subtask"]) > self._start_subtask
         done = (
             info["success"]
-            or int(info["subtask"]) > self._start_subtask
+            or (self.cfg.hold == "subtask" and subtask_done)
             or self._steps >= self.cfg.budget_steps
             or self.expert.done
         )
