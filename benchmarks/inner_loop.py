@@ -79,6 +79,10 @@ def parse_args() -> argparse.Namespace:
         help="the simulated operator drives to the end of the subtask, or of the task",
     )  # fmt: skip
     p.add_argument("--operator-budget", type=int, default=60, help="most env steps one takeover drives")
+    p.add_argument(
+        "--train-max-steps", type=int, default=None,
+        help="step limit of training episodes (default: the task's); evaluation keeps the task's limit",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/inner_loop"))
     return p.parse_args()
@@ -126,6 +130,7 @@ def main() -> None:
                     "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
                     "--image-size", str(image_size), "--operator.stall-decisions", str(args.stall_decisions),
                     "--operator.hold", args.operator_hold, "--operator.budget-steps", str(args.operator_budget),
+                    *([] if args.train_max_steps is None else ["--max-steps", str(args.train_max_steps)]),
                 ]
             )  # fmt: skip
             summaries = stack.summaries()
