@@ -68,6 +68,8 @@ class Batcher(Generic[T, R]):
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         self._calls: deque[tuple[Callable[[], object], Future[object]]] = deque()
         self._calls_lock = threading.Lock()
+        self._wakes = 0
+        """wake-ups in the queue (touched on the event loop only): `queued` counts requests alone"""
         self._expected = 1
         """requests in play when the last batch finished: how many the next one waits for"""
 
@@ -94,27 +96,36 @@ class Batcher(Generic[T, R]):
         future: Future[V] = Future()
         with self._calls_lock:
             self._calls.append((fn, future))  # type: ignore[arg-type]
-        self._loop.call_soon_threadsafe(self._queue.put_nowait, _WAKE)
+        self._loop.call_soon_threadsafe(self._wake)
         return future
 
+    def _wake(self) -> None:
+        assert self._queue is not None
+        self._wakes += 1
+        self._queue.put_nowait(_WAKE)
+
+    def _is_request(self, item: object) -> bool:
+        """Take `item` off the queue's books: True for a request, False for a wake-up."""
+        if isinstance(item, _Pending):
+            return True
+        self._wakes -= 1
+        return False
+
     async def _run_call(self) -> None:
-        """One queued call on the batch thread, its outcome into its future."""
+        """One queued call on the batch thread."""
         with self._calls_lock:
             if not self._calls:
                 return
             fn, future = self._calls.popleft()
-        if not future.set_running_or_notify_cancel():
-            return
-        try:
-            result = await asyncio.get_running_loop().run_in_executor(self._executor, fn)
-        except Exception as exc:
-            future.set_exception(exc)
-        else:
-            future.set_result(result)
+        if future.set_running_or_notify_cancel():
+            # The batch thread settles the future itself, so a caller waiting on it is answered even if
+            # this coroutine is cancelled (stop) while the call runs.
+            await asyncio.wrap_future(self._executor.submit(_settle, future, fn))
 
     @property
     def queued(self) -> int:
-        return 0 if self._queue is None else self._queue.qsize()
+        """Requests waiting for a batch."""
+        return 0 if self._queue is None else self._queue.qsize() - self._wakes
 
     async def submit(self, item: T) -> tuple[R, float]:
         if self._queue is None:
@@ -132,8 +143,9 @@ class Batcher(Generic[T, R]):
                 await self._run_call()  # idle: queued calls run now, one at a time
                 continue
             first = await queue.get()
-            if not isinstance(first, _Pending):
+            if not self._is_request(first):
                 continue  # a wake-up: the loop head runs the call
+            assert isinstance(first, _Pending)
             pending: list[_Pending[T, R]] = [first]
             target = min(self.max_batch, self._expected)
             deadline = loop.time() + self.max_wait_s
@@ -147,8 +159,8 @@ class Batcher(Generic[T, R]):
                         got = queue.get_nowait()
                 except TimeoutError:
                     break
-                if isinstance(got, _Pending):
-                    pending.append(got)
+                if self._is_request(got):
+                    pending.append(got)  # type: ignore[arg-type]
             # Requests whose clients went away are not worth computing.
             batch = [p for p in pending if not p.future.done()]
             if not batch:
@@ -161,7 +173,7 @@ class Batcher(Generic[T, R]):
             except Exception as exc:
                 log.exception("batch of %d failed", len(batch))
                 results = [exc] * len(batch)
-            self._expected = len(batch) + queue.qsize()
+            self._expected = len(batch) + self.queued
             if self._on_batch is not None:
                 self._on_batch(len(batch), time.perf_counter() - started)
             for p, r in zip(batch, results, strict=True):
@@ -172,3 +184,12 @@ class Batcher(Generic[T, R]):
                 else:
                     p.future.set_result((r, started - p.enqueued))
             await self._run_call()  # at most one call between two batches
+
+
+def _settle(future: Future[V], fn: Callable[[], V]) -> None:
+    try:
+        result = fn()
+    except BaseException as exc:  # the caller gets whatever fn raised
+        future.set_exception(exc)
+    else:
+        future.set_result(result)

@@ -41,7 +41,10 @@ class InferenceSettings(BaseSettings):
         "are shared with the HTTP loop or other work, where more threads can be many times slower",
     )
     loader_nice: int = Field(
-        10, ge=0, le=19, description="niceness of the thread that loads new weights (serving keeps the cores)"
+        10,
+        ge=0,
+        le=19,
+        description="niceness of the thread that fetches and unpacks new weights (serving keeps the cores)",
     )
     random_seed: int = Field(0, ge=0, description="seed of the random-init policy served as version 0")
     startup_wait_s: float = Field(

@@ -50,8 +50,8 @@ def smoke_test(policy: VLWAPolicy, embodiments: Iterable[str] = EMBODIMENTS) -> 
     size = policy.config.vlm.vision.image_size
     blank = np.zeros((size, size, 3), np.uint8)
     requests = [
-        PolicyRequest(dict.fromkeys(emb.views, blank), "smoke test", np.zeros(emb.native_dim), name)
-        for name, emb in ((n, EMBODIMENTS[n]) for n in embodiments)
+        PolicyRequest(dict.fromkeys(EMBODIMENTS[n].views, blank), "smoke test", np.zeros(EMBODIMENTS[n].native_dim), n)
+        for n in embodiments
     ]
     for req, res in zip(requests, policy.act_batch(requests, steps=SMOKE_FLOW_STEPS), strict=True):
         H, d = policy.config.expert.horizon, EMBODIMENTS[req.embodiment].native_dim

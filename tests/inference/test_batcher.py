@@ -161,6 +161,8 @@ def test_calls_run_on_the_batch_thread_one_between_two_batches() -> None:
         while not log.entered.is_set():  # the first batch is running (and held)
             await asyncio.sleep(0.001)
         calls = [batcher.call(lambda n=n: log.call(n)) for n in ("a", "b", "c")]
+        await asyncio.sleep(0.01)  # the wake-ups are in the queue now
+        assert batcher.queued == 0  # they are not requests
         log.gate.set()
         await asyncio.gather(*clients)
         results = [await asyncio.wrap_future(c) for c in calls]
@@ -220,3 +222,23 @@ def test_stop_cancels_calls_that_have_not_run() -> None:
 
     assert asyncio.run(scenario())
     assert ("call", "never") not in log.events
+
+
+def test_a_call_running_when_the_batcher_stops_still_answers_its_caller() -> None:
+    running, release = threading.Event(), threading.Event()
+
+    def slow() -> str:
+        running.set()
+        release.wait(10)
+        return "done"
+
+    async def scenario() -> str:
+        batcher = Batcher(Log().run, max_batch=4, max_wait_s=0.0)
+        batcher.start()
+        future = batcher.call(slow)
+        await asyncio.to_thread(running.wait, 10)
+        threading.Timer(0.05, release.set).start()  # stop() waits for the batch thread
+        await batcher.stop()
+        return future.result(timeout=5)
+
+    assert asyncio.run(scenario()) == "done"
