@@ -1,7 +1,8 @@
 """The inner loop's RL experiment: does the edge's residual raise success beyond the post-training region?
 
 The paper's setting (Sec. "Inner-Outer Loop Reinforcement Learning"): a pick-and-place task whose object
-positions lie outside the post-training region (sim split ``stg``), the VLWA frozen, a fixed budget of
+positions lie outside the post-training region (sim split ``near``: a ring just outside each seen box,
+the task otherwise as trained; ``stg`` also reverses the objects' relation), the VLWA frozen, a fixed budget of
 training episodes with a (simulated) operator in the loop. Everything runs as real processes on
 loopback: redis-server, the Zenoh router, ``python -m services.inference --checkpoint DIR``,
 ``python -m services.edge_actor`` (demonstrations of the seen split in its prior buffer) and
@@ -62,7 +63,7 @@ def parse_args() -> argparse.Namespace:
     src.add_argument("--checkpoint", type=Path, help="trained VLWA policy directory (the frozen base policy)")
     src.add_argument("--random-init", action="store_true", help="an untrained VLWA (smoke runs only)")
     p.add_argument("--task", default="cube_in_bin", help="a PnP task")
-    p.add_argument("--split", default="stg", help="split of training and evaluation episodes (positions beyond)")
+    p.add_argument("--split", default="near", help="split of training and evaluation episodes (positions beyond)")
     p.add_argument("--episodes", type=int, default=150, help="training episode budget (with the operator)")
     p.add_argument("--eval-episodes", type=int, default=30, help="episodes per evaluation (no operator)")
     p.add_argument("--eval-at", type=int, nargs="*", default=[50, 100], help="extra evaluations after N episodes")
@@ -73,6 +74,9 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--bound", type=float, default=0.05, help="residual bound (m / gripper fraction)")
     p.add_argument("--explore-std", type=float, default=0.3, help="explore-mode residual noise (fraction of bound)")
     p.add_argument("--utd", type=float, default=2.0, help="gradient updates per rollout transition")
+    p.add_argument(
+        "--intervention-bc", type=float, default=0.0, help="TD3Config.intervention_bc (pull toward operator actions)"
+    )
     p.add_argument("--stall-decisions", type=int, default=6, help="the simulated operator takes over after")
     p.add_argument(
         "--operator-hold", choices=("subtask", "episode"), default="subtask",
@@ -109,7 +113,7 @@ def main() -> None:
                         {"bound": args.bound, "explore_std": args.explore_std, "horizon": config.expert.horizon,
                          "embedding_dim": config.vlm.dim}
                     ),
-                    "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd}),
+                    "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd, "intervention_bc": args.intervention_bc}),
                     "TANDEM_EDGE_PUBLISH_EVERY": "50",
                     "TANDEM_EDGE_SEED": str(args.seed),
                 }

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 SPLITS = ("seen", "stg", "ocag", "big")
+"""The paper's splits, which ``all`` stands for; ``near`` (the RL experiments' setting) is asked by name."""
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -22,9 +23,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", type=Path, help="a policy directory (VLWAPolicy.save)")
     src.add_argument("--expert", action="store_true", help="evaluate the scripted expert (noise 0)")
-    p.add_argument(
-        "--split", action="append", choices=[*SPLITS, "all"], help="seen | stg | ocag | big | all (repeatable)"
-    )
+    p.add_argument("--split", action="append", choices=[*SPLITS, "near", "all"], help="a split, or all (repeatable)")
     p.add_argument("--trials", type=int, default=20, help="trials per task and split (default 20)")
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks (default: every arm7 task)")
     p.add_argument("--chunk-steps", type=int, default=8, help="steps of each chunk played before replanning")

@@ -24,6 +24,9 @@ details of this setting:
   the gated phases, see the edge's ``GET /gating``, makes the gate exact). (TD3+BC's
   normalisation by mean |Q| is not used: with sparse task rewards Q is near zero early on, and the
   normalised gradient then drives the tanh into saturation.)
+- `intervention_bc` (default 0) adds a behaviour-cloning pull toward the operator's executed
+  correction on gated intervention rows, as HG-DAgger does with interventions: the critic still
+  decides everywhere else, and the actor still maximises Q on those rows too.
 """
 
 from __future__ import annotations
@@ -60,6 +63,12 @@ class TD3Config(BaseModel):
     actor_l2: float = Field(0.1, ge=0.0, description="weight of the squared residual (in bounds) in the actor loss")
     ungated_l2: float = Field(
         1.0, ge=0.0, description="weight of the squared residual on rows outside the gated phases (pulls it to zero)"
+    )
+    intervention_bc: float = Field(
+        0.0,
+        ge=0.0,
+        description="weight of the squared distance (in bounds) between the actor's executed residual and the "
+        "operator's, on gated intervention rows (0: pure TD3)",
     )
     critic_hidden: tuple[int, ...] = Field((256, 256), description="critic hidden widths")
     warmup_updates: int = Field(
@@ -179,6 +188,11 @@ class TD3:
             # Gated rows: maximise Q (near zero). Other rows: only the pull to zero, since the inference service
             # applies the adapter in every phase and it must not act where it does not learn.
             per_row = gated * (-q.squeeze(-1) + cfg.actor_l2 * l2) + (1.0 - gated) * cfg.ungated_l2 * l2
+            if cfg.intervention_bc:
+                # The operator's correction as a target where one exists: within a small episode budget the
+                # critic's gradient alone moves the residual slowly, an intervention says where to go.
+                miss = ((self._executed(low, b["steps"]) - b["action"]) / bound).square().mean(dim=(1, 2))
+                per_row = per_row + cfg.intervention_bc * gated * b["intervention"].float() * miss
             actor_loss = per_row.mean()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()

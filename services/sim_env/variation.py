@@ -13,6 +13,11 @@ A split says which factors leave the training distribution (paper, Experiments: 
   range and the task's unseen shapes (e.g. a cylinder where the seen object is a cube).
 - ``big`` (background and illumination): unseen table colours and textures (checker, gradient),
   light intensity well below or above the seen level, tilted light direction and tinted light colour.
+- ``near``: every object starts in a `NEAR_MARGIN` ring just outside its seen box, in the usual
+  spatial relation. Not one of the paper's generalisation splits: it is the setting of the paper's RL
+  experiments (objects placed outside the post-training region, the task otherwise unchanged), where
+  the base policy still succeeds sometimes and the inner loop has something to refine. ``stg`` moves
+  objects anywhere in the workspace and reverses their relation, which no bounded residual can undo.
 
 Everything random is drawn from one `numpy.random.Generator` built from (seed, split, task), so an
 episode is a pure function of those three.
@@ -44,6 +49,13 @@ class Region:
     def contains(self, x: float, y: float) -> bool:
         return self.x[0] <= x <= self.x[1] and self.y[0] <= y <= self.y[1]
 
+    def grown(self, margin: float, within: Region) -> Region:
+        """This box widened by `margin` on every side, clipped to `within`."""
+        return Region(
+            x=(max(self.x[0] - margin, within.x[0]), min(self.x[1] + margin, within.x[1])),
+            y=(max(self.y[0] - margin, within.y[0]), min(self.y[1] + margin, within.y[1])),
+        )
+
 
 WORKSPACE = Region(x=(0.30, 0.60), y=(-0.26, 0.26))
 """Where any object may start in any split: reachable by every arm and inside the head view."""
@@ -51,6 +63,10 @@ WORKSPACE = Region(x=(0.30, 0.60), y=(-0.26, 0.26))
 SEEN_REGION = Region(x=(0.36, 0.54), y=(-0.20, 0.20))
 """The post-training (seen) region: every movable object's seen box lies inside it (fixtures such as
 the drawer cabinet may sit further back, still inside `WORKSPACE`)."""
+
+
+NEAR_MARGIN = 0.05
+"""Width of the ring around each seen box that split ``near`` samples from (metres)."""
 
 
 def sample_outside(
@@ -69,7 +85,7 @@ class SplitSpec:
     """Which factors of variation leave the training distribution."""
 
     name: str
-    positions: Literal["seen", "beyond"] = "seen"
+    positions: Literal["seen", "beyond", "near"] = "seen"
     objects: Literal["seen", "unseen"] = "seen"
     scene: Literal["seen", "unseen"] = "seen"
     description: str = ""
@@ -83,6 +99,7 @@ SPLITS: Mapping[str, SplitSpec] = MappingProxyType(
             SplitSpec("stg", positions="beyond", description="positions beyond the seen region, relations reversed"),
             SplitSpec("ocag", objects="unseen", description="unseen colours, sizes and shapes"),
             SplitSpec("big", scene="unseen", description="unseen table appearance and lighting"),
+            SplitSpec("near", positions="near", description="positions just outside the seen boxes, relations kept"),
         )
     }
 )

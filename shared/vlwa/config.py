@@ -36,12 +36,19 @@ class VisionConfig:
     grid: int = 4
     """Tokens per side per view (average pooling of the last conv map)."""
     dim: int = 128
+    keypoints: int = 0
+    """Spatial-softmax keypoints per view (0: none). With K > 0 each view gets one more token, a
+    projection of the expected image coordinates of K learned feature maps: where an object is, to a
+    fraction of a pixel of the last conv map, which average pooling into a grid x grid map blurs to a
+    cell (robomimic and Diffusion Policy use the same read-out for manipulation)."""
 
     @property
     def tokens_per_view(self) -> int:
-        return self.grid * self.grid
+        return self.grid * self.grid + (1 if self.keypoints else 0)
 
     def __post_init__(self) -> None:
+        if self.keypoints < 0:
+            raise ValueError(f"vision: keypoints must be >= 0, got {self.keypoints}")
         final = self.image_size // 2 ** len(self.channels)
         if final < self.grid or final % self.grid:
             raise ValueError(

@@ -68,6 +68,22 @@ def present_views(images: Tensor, present: Tensor) -> Tensor:
     return x.permute(0, 3, 1, 2).float() / 127.5 - 1.0
 
 
+class SpatialSoftmax(nn.Module):
+    """(n, C, S, S) feature maps -> (n, 2K): the expected (x, y) in [-1, 1] of K learned maps, each a
+    softmax over the S*S positions with a learned temperature."""
+
+    def __init__(self, channels: int, keypoints: int, size: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(channels, keypoints, 1)
+        self.log_temperature = nn.Parameter(torch.zeros(1))
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, size), torch.linspace(-1, 1, size), indexing="ij")
+        self.register_buffer("coords", torch.stack([xs.flatten(), ys.flatten()], dim=1), persistent=False)
+
+    def forward(self, maps: Tensor) -> Tensor:
+        weights = (self.conv(maps).flatten(2) / self.log_temperature.exp()).softmax(dim=-1)  # (n, K, S*S)
+        return (weights @ self.coords).flatten(1)
+
+
 class VisionEncoder(nn.Module):
     """(B, S, 3S, 3) uint8 + (B, 3) presence -> tokens (B, 3*g*g, dim) and validity (B, 3*g*g)."""
 
@@ -86,11 +102,20 @@ class VisionEncoder(nn.Module):
         init_convs(self.stem)
         self.proj = nn.Linear(c_in, config.dim)
         self.norm = nn.LayerNorm(config.dim)
-        # One learned embedding per (view, grid cell), added after the LayerNorm and initialised at unit
-        # scale: a 2-D sin-cos code of the cell plus a random code of the view. With the usual 0.02
-        # init, a token's position is a tiny fraction of its content and attention pooling cannot
-        # tell where an object is for a long time (measured: no progress in 300 steps; with this, fast).
-        table = sincos_2d(config.grid, config.dim)[None] + torch.randn(NUM_VIEWS, 1, config.dim) * 0.5
+        self.keypoints = (
+            SpatialSoftmax(c_in, config.keypoints, config.image_size // 2 ** len(config.channels))
+            if config.keypoints
+            else None
+        )
+        self.keypoint_proj = nn.Linear(2 * config.keypoints, config.dim) if config.keypoints else None
+        # One learned embedding per (view, token), added after the LayerNorm and initialised at unit
+        # scale: a 2-D sin-cos code of the cell (zero for the keypoint token) plus a random code of the
+        # view. With the usual 0.02 init, a token's position is a tiny fraction of its content and
+        # attention pooling cannot tell where an object is for a long time (measured: no progress in
+        # 300 steps; with this, fast).
+        cells = sincos_2d(config.grid, config.dim)
+        extra = torch.zeros(config.tokens_per_view - len(cells), config.dim)
+        table = torch.cat([cells, extra])[None] + torch.randn(NUM_VIEWS, 1, config.dim) * 0.5
         self.pos = nn.Parameter(table.reshape(NUM_VIEWS * config.tokens_per_view, config.dim))
 
     def forward(self, images: Tensor, present: Tensor) -> tuple[Tensor, Tensor]:
@@ -100,11 +125,13 @@ class VisionEncoder(nn.Module):
             raise ValueError(f"vision: expected {cfg.image_size}px views, got {images.shape[1]}px")
         keep = present.reshape(-1)
         # Only present views go through the stem, so absent pixels never enter the computation.
-        feats = self.stem(present_views(images, present))
-        feats = nnf.adaptive_avg_pool2d(feats, cfg.grid).flatten(2).transpose(1, 2)  # (n, g*g, C)
+        maps = self.stem(present_views(images, present))
+        feats = self.proj(nnf.adaptive_avg_pool2d(maps, cfg.grid).flatten(2).transpose(1, 2))  # (n, g*g, d)
+        if self.keypoints is not None and self.keypoint_proj is not None:
+            feats = torch.cat([feats, self.keypoint_proj(self.keypoints(maps))[:, None]], dim=1)
         pos = self.pos.view(NUM_VIEWS, cfg.tokens_per_view, cfg.dim)[keep.nonzero()[:, 0] % NUM_VIEWS]
         tokens = feats.new_zeros(B * NUM_VIEWS, cfg.tokens_per_view, cfg.dim)
-        tokens[keep] = self.norm(self.proj(feats)) + pos
+        tokens[keep] = self.norm(feats) + pos
         valid = keep.view(B, NUM_VIEWS, 1).expand(B, NUM_VIEWS, cfg.tokens_per_view)
         return tokens.view(B, NUM_VIEWS * cfg.tokens_per_view, cfg.dim), valid.reshape(B, -1)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +124,30 @@ def test_outside_gated_phases_a_moved_residual_is_pulled_back_to_zero() -> None:
     assert moved > 0.3 * CFG.bound
     train(td3, filled(1000, seed=1, gated=False), 300)
     assert np.abs(actor_output(td3, gated)).mean() < 0.3 * moved
+
+
+def operator_rows(n: int, correction: np.ndarray) -> ReplayBuffer:
+    """Intervention rows whose executed chunk is the reference plus `correction`, with no reward signal."""
+    rng = np.random.default_rng(3)
+    buf = ReplayBuffer(CFG, n, "prior")
+    interp = interpolation_matrix(CFG.horizon, CFG.knots).numpy()
+    for i in range(n):
+        row = bandit_row(rng, source="intervention", i=i)
+        buf.add(dataclasses.replace(row, executed=(row.reference + interp @ correction).astype(np.float32), reward=0.0))
+    return buf
+
+
+def test_intervention_bc_pulls_the_residual_to_the_operators_correction() -> None:
+    correction = np.array([[0.5, 0.3], [0.5, 0.3]]) * CFG.bound
+    buf = operator_rows(500, correction)
+    assert buf.column("intervention").all()
+    miss = {}
+    for weight in (0.0, 10.0):
+        td3 = TD3(CFG, TD3Config(batch_size=128, policy_delay=1, actor_lr=1e-3, intervention_bc=weight))
+        train(td3, buf, 300)
+        miss[weight] = np.abs(actor_output(td3, buf).mean(0) - correction).max()
+    # The rewards say nothing here, so TD3 alone follows its critic's extrapolation; the pull finds the correction.
+    assert miss[10.0] < 0.15 * CFG.bound < miss[0.0]
 
 
 def test_a_checkpoint_resumes_networks_optimisers_and_buffers_exactly(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ from services.sim_env import TASKS
 from services.sim_env.expert import interpolate_pose, min_jerk
 from services.sim_env.tasks.primitives import nearest_yaw, top_down
 from services.sim_env.variation import (
+    NEAR_MARGIN,
     SEEN_COLOURS,
     SEEN_CONTAINER_COLOURS,
     SEEN_REGION,
@@ -50,6 +51,21 @@ def test_seen_positions_are_in_their_boxes_and_stg_positions_are_outside(task: s
         a, b = list(impl.SEEN)[:2]
         # The seen spatial relation (first object left of the second) is reversed in stg.
         assert (seen.placements[a].y > seen.placements[b].y) != (stg.placements[a].y > stg.placements[b].y)
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_near_positions_lie_in_a_ring_around_their_boxes_and_keep_the_relation(task: str) -> None:
+    impl = TASKS[task].factory()
+    for seed in range(40):
+        _, seen = _sample(task, "seen", seed)
+        _, near = _sample(task, "near", seed)
+        for name, box in impl.SEEN.items():
+            q = near.placements[name]
+            assert not box.contains(q.x, q.y), (task, name, seed)
+            assert box.grown(NEAR_MARGIN + 1e-9, WORKSPACE).contains(q.x, q.y), (task, name, seed)
+        a, b = list(impl.SEEN)[:2]
+        # The seen spatial relation holds in near as well.
+        assert (seen.placements[a].y > seen.placements[b].y) == (near.placements[a].y > near.placements[b].y)
 
 
 @pytest.mark.parametrize("task", list(TASKS))

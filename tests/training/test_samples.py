@@ -6,9 +6,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from services.central_learner.training.samples import chunk_sample, chunk_target, episode_samples, vqa_samples
-from services.central_learner.training.vqa import holding, holding_spans, object_noun, questions, relation
+from services.central_learner.training.vqa import (
+    LOCATION_CELL,
+    holding,
+    holding_spans,
+    location,
+    object_noun,
+    questions,
+    relation,
+)
 from shared.canonical import slot
 from shared.chunks import decanonicalize_chunk
 from shared.embodiments import get_embodiment
@@ -78,6 +88,9 @@ def test_vqa_answers_match_the_ground_truth(arm7_episode) -> None:
     expected = relation(tuple(place["cube"][:2]), tuple(place["bin"][:2]))
     assert qs["where is the cube relative to the bin?"].answer == expected == "left"  # seen split: cube left of bin
     assert qs["is the gripper holding the cube?"].answer == "no"
+    x, y = (int(v) for v in qs["where is the bin on the table?"].answer.split()[1::2])
+    assert x * LOCATION_CELL <= place["bin"][0] < (x + 1) * LOCATION_CELL
+    assert y * LOCATION_CELL <= place["bin"][1] < (y + 1) * LOCATION_CELL
     assert qs["what is the next subtask?"].answer == "pick up the cube"
     # Holding: yes exactly between the pick-up and the put-down subtask.
     done = ep.subtasks_done
@@ -87,7 +100,7 @@ def test_vqa_answers_match_the_ground_truth(arm7_episode) -> None:
     assert answers.any()
     # Relations are only asked while nothing has been picked up.
     late = [q.kind for q in questions(ep, int(np.flatnonzero(done[:, 0])[0]))]
-    assert "relation" not in late
+    assert "relation" not in late and "location" not in late
 
 
 def test_vqa_samples_carry_question_and_answer(arm7_episode) -> None:
@@ -116,6 +129,13 @@ def test_holding_spans_of_every_task() -> None:
 )  # fmt: skip
 def test_relation(a, b, answer) -> None:
     assert relation(a, b) == answer
+
+
+@given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
+def test_location_names_the_cell_that_holds_the_point(x: float, y: float) -> None:
+    i, j = (int(v) for v in location(x, y).split()[1::2])
+    assert i * LOCATION_CELL <= x + 1e-12 and x < (i + 1) * LOCATION_CELL + 1e-12
+    assert j * LOCATION_CELL <= y + 1e-12 and y < (j + 1) * LOCATION_CELL + 1e-12
 
 
 def test_object_nouns() -> None:

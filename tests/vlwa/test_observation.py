@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from shared.views import composite
 from shared.vlwa import TrainSample
 from shared.vlwa.config import VisionConfig, VLMConfig
-from shared.vlwa.observation import VisionEncoder, present_views, split_views, stack_observations
+from shared.vlwa.observation import SpatialSoftmax, VisionEncoder, present_views, split_views, stack_observations
 from shared.vlwa.vlm import VLM
 
 
@@ -57,6 +57,32 @@ def test_vision_tokens_and_validity() -> None:
     assert tokens.shape == (2, 48, 128) and valid.shape == (2, 48)
     assert valid[0].tolist() == [True] * 16 + [False] * 16 + [True] * 16 and valid[1].all()
     assert tokens[0, 16:32].eq(0).all()
+
+
+def test_keypoints_add_one_token_per_present_view() -> None:
+    torch.manual_seed(0)
+    enc = VisionEncoder(VisionConfig(keypoints=8))
+    images = torch.randint(0, 256, (2, 64, 192, 3), dtype=torch.uint8)
+    present = torch.tensor([[True, False, True], [True, True, True]])
+    tokens, valid = enc(images, present)
+    assert tokens.shape == (2, 51, 128)
+    assert valid[0].tolist() == [True] * 17 + [False] * 17 + [True] * 17 and valid[1].all()
+    assert tokens[0, 17:34].eq(0).all() and tokens[0, 16].ne(0).any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 7), st.integers(0, 7))
+def test_spatial_softmax_finds_the_peak_of_a_sharp_map(row: int, col: int) -> None:
+    soft = SpatialSoftmax(channels=1, keypoints=1, size=8)
+    with torch.no_grad():
+        soft.conv.weight.fill_(1.0)
+        soft.conv.bias.zero_()
+        soft.log_temperature.fill_(-3.0)  # temperature 0.05: the softmax is all but an argmax
+    maps = torch.zeros(1, 1, 8, 8)
+    maps[0, 0, row, col] = 1.0
+    x, y = soft(maps)[0].tolist()
+    grid = torch.linspace(-1, 1, 8)
+    assert x == pytest.approx(float(grid[col]), abs=1e-3) and y == pytest.approx(float(grid[row]), abs=1e-3)
 
 
 def test_masked_view_pixels_cannot_change_the_vlm_output(tokenizer, random_observation, rng) -> None:

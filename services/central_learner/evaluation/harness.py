@@ -99,7 +99,7 @@ def run_benchmark(controller: Controller, config: HarnessConfig, out: Path, labe
         "load_average": os.getloadavg(),
     }
     (out / "scores.json").write_text(json.dumps(full, indent=1))
-    plot_main_results(
-        {label: full["headline"]}, out / "main_results.png", f"{label}: task scores ({config.trials} trials per task)"
-    )
+    if full["headline"]:  # none when only a split outside the paper's figure (``near``) ran
+        title = f"{label}: task scores ({config.trials} trials per task)"
+        plot_main_results({label: full["headline"]}, out / "main_results.png", title)
     return full

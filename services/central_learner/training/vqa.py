@@ -7,6 +7,11 @@ What the recordings carry and the questions asked from it:
 - initial placements (`meta.variation["placements"]`, world x forward, y left): "where is the cube
   relative to the bin?" -> "left" / "right" / "farther" / "closer", along the axis that separates them
   more; asked only before the first pick-up subtask is done, while nothing has been moved;
+- the same placements on a 2 cm grid of the table: "where is the cube on the table?" -> "x 21 y -4"
+  (world cells, floor(metres / 0.02)), asked under the same condition, to ground the VLM's tokens in
+  where things are. Stage-3 probes with these questions (and noisier demonstrations) ended their reach
+  a median 0.7-1.5 cm from the cube on held-out layouts, against 2.6-3.5 cm with neither; their trial
+  success did not change (docs/results/training_probes_v4.md);
 - subtask flags (`subtasks_done`): "is the gripper holding the cube?" -> "yes" between the pick-up
   subtask of that object and the subtask that puts it down (its label names the same object), else "no";
 - the first unfinished subtask (`subtask_label`): "what is the next subtask?" -> its label.
@@ -17,6 +22,7 @@ episode and the step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -88,6 +94,25 @@ def relation_questions(ep: Episode) -> list[QA]:
     return out
 
 
+LOCATION_CELL = 0.02
+"""Metres per cell of the location answers."""
+
+
+def location(x: float, y: float) -> str:
+    """A table position (world metres) as its cell of the `LOCATION_CELL` grid: (0.43, -0.07) -> "x 21 y -4"."""
+    return f"x {math.floor(x / LOCATION_CELL)} y {math.floor(y / LOCATION_CELL)}"
+
+
+def location_questions(ep: Episode) -> list[QA]:
+    placements = ep.meta.variation.get("placements", {})
+    nouns = _nouns(ep)
+    return [
+        QA(f"where is the {noun} on the table?", location(float(placements[k][0]), float(placements[k][1])), "location")
+        for k, noun in nouns.items()
+        if k in placements and list(nouns.values()).count(noun) == 1
+    ]
+
+
 def holding_spans(labels: tuple[str, ...]) -> list[tuple[str, int, int | None]]:
     """(object phrase, pick-up subtask, put-down subtask or None) for every "pick up <phrase>" label."""
     out = []
@@ -115,7 +140,7 @@ def questions(ep: Episode, t: int) -> list[QA]:
     out = attribute_questions(ep)
     spans = holding_spans(labels)
     if not any(done[k] for _, k, _ in spans):
-        out += relation_questions(ep)
+        out += relation_questions(ep) + location_questions(ep)
     hand = "hand" if ep.confidence is not None else "gripper"
     for phrase, k, release in spans:
         out.append(QA(f"is the {hand} holding {phrase}?", "yes" if holding(done, k, release) else "no", "holding"))

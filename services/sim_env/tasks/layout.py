@@ -4,7 +4,8 @@ Each task names a seen box per object (inside `variation.SEEN_REGION`) and one r
 of b" (larger y; the robot faces +x, so left is +y). ``seen`` samples every object in its box, which
 keeps the relation by construction. ``stg`` samples every object in its `beyond` region (by default
 `variation.WORKSPACE` minus its seen box) and keeps only draws where the relation is reversed and the
-objects are at least `min_dist` apart.
+objects are at least `min_dist` apart. ``near`` samples every object in the `variation.NEAR_MARGIN`
+ring around its seen box and keeps the relation.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from services.sim_env.variation import WORKSPACE, Region, SplitSpec, sample_outside
+from services.sim_env.variation import NEAR_MARGIN, WORKSPACE, Region, SplitSpec, sample_outside
 
 
 def sample_layout(
@@ -32,6 +33,8 @@ def sample_layout(
     for _ in range(max_tries):
         if split.positions == "seen":
             pos = {name: box.sample(rng) for name, box in seen.items()}
+        elif split.positions == "near":
+            pos = {name: sample_outside(rng, box, box.grown(NEAR_MARGIN, WORKSPACE)) for name, box in seen.items()}
         else:
             pos = {
                 name: (beyond[name].sample(rng) if beyond and name in beyond else sample_outside(rng, box, WORKSPACE))
@@ -44,6 +47,6 @@ def sample_layout(
             for q in names[i + 1 :]
         )
         relation_holds = pos[a][1] > pos[b][1]
-        if far_enough and relation_holds == (split.positions == "seen") and (valid is None or valid(pos)):
+        if far_enough and relation_holds == (split.positions != "beyond") and (valid is None or valid(pos)):
             return pos
     raise RuntimeError(f"no layout for {sorted(seen)} in split {split.name} after {max_tries} draws")
