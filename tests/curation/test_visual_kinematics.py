@@ -125,7 +125,8 @@ def test_rotation_distance_is_geodesic_across_the_wrap() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 39), st.floats(0.8, 2.5), st.integers(0, 6))
+# Sizes above threshold * end_factor (0.9): the bar at the last step, which has no later state to check.
+@given(st.integers(0, 39), st.floats(0.95, 2.5), st.integers(0, 6))
 def test_an_action_spike_is_found_where_it_is(t: int, size: float, joint: int) -> None:
     state, action = _arm_motion()
     action[t, joint] += size
