@@ -102,12 +102,15 @@ class VisionEncoder(nn.Module):
         init_convs(self.stem)
         self.proj = nn.Linear(c_in, config.dim)
         self.norm = nn.LayerNorm(config.dim)
-        self.keypoints = (
-            SpatialSoftmax(c_in, config.keypoints, config.image_size // 2 ** len(config.channels))
+        # The keypoint token: expected coordinates of K learned maps, projected to one token (or none).
+        self.keypoint_token = (
+            nn.Sequential(
+                SpatialSoftmax(c_in, config.keypoints, config.image_size // 2 ** len(config.channels)),
+                nn.Linear(2 * config.keypoints, config.dim),
+            )
             if config.keypoints
             else None
         )
-        self.keypoint_proj = nn.Linear(2 * config.keypoints, config.dim) if config.keypoints else None
         # One learned embedding per (view, token), added after the LayerNorm and initialised at unit
         # scale: a 2-D sin-cos code of the cell (zero for the keypoint token) plus a random code of the
         # view. With the usual 0.02 init, a token's position is a tiny fraction of its content and
@@ -127,8 +130,8 @@ class VisionEncoder(nn.Module):
         # Only present views go through the stem, so absent pixels never enter the computation.
         maps = self.stem(present_views(images, present))
         feats = self.proj(nnf.adaptive_avg_pool2d(maps, cfg.grid).flatten(2).transpose(1, 2))  # (n, g*g, d)
-        if self.keypoints is not None and self.keypoint_proj is not None:
-            feats = torch.cat([feats, self.keypoint_proj(self.keypoints(maps))[:, None]], dim=1)
+        if self.keypoint_token is not None:
+            feats = torch.cat([feats, self.keypoint_token(maps)[:, None]], dim=1)
         pos = self.pos.view(NUM_VIEWS, cfg.tokens_per_view, cfg.dim)[keep.nonzero()[:, 0] % NUM_VIEWS]
         tokens = feats.new_zeros(B * NUM_VIEWS, cfg.tokens_per_view, cfg.dim)
         tokens[keep] = self.norm(feats) + pos
