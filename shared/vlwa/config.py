@@ -256,8 +256,12 @@ class PolicyConfig:
     lambda_fm: float = 1.0
     lambda_fast: float = 0.1
     lambda_vqa: float = 0.1
+    lambda_object: float = 0.0
+    """Weight of the object-offset regression (`shared.vlwa.object_head`); 0: the policy has no such head."""
 
     def __post_init__(self) -> None:
+        if self.lambda_object < 0:
+            raise ValueError(f"policy: lambda_object must be >= 0, got {self.lambda_object}")
         if self.fast.horizon != self.expert.horizon:
             raise ValueError(f"policy: fast.horizon {self.fast.horizon} != expert.horizon {self.expert.horizon}")
         if self.vlm.fast.vocab_size < self.fast.vocab_size:

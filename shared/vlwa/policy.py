@@ -43,6 +43,7 @@ from shared.vlwa.config import PolicyConfig, from_dict, to_dict
 from shared.vlwa.expert import ActionExpert
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer
+from shared.vlwa.object_head import ObjectHead
 from shared.vlwa.observation import Observation, observation_arrays, stack_observations
 from shared.vlwa.policy_io import ActRequest, ActResult, PolicyBatch, TrainSample
 from shared.vlwa.text import PAD_ID, SEED_CORPUS, TextTokenizer
@@ -61,6 +62,7 @@ class PolicyModel(nn.Module):
         self.vlm = VLM(config.vlm)
         self.wm = LACWM(config.wm) if config.wm is not None else None
         self.expert = ActionExpert(config.expert, config.vlm.dim, config.wm.dim if config.wm else None)
+        self.object_head = ObjectHead(config.vlm.dim, config.vlm.heads) if config.lambda_object > 0 else None
         if self.wm is not None:
             self.wm.requires_grad_(False)
 
@@ -235,7 +237,8 @@ class VLWAPolicy:
     # ----- training -----------------------------------------------------------------------------
 
     def trainable_parameters(self) -> list[nn.Parameter]:
-        return [*self.model.vlm.parameters(), *self.model.expert.parameters()]
+        head = self.model.object_head
+        return [*self.model.vlm.parameters(), *self.model.expert.parameters(), *(head.parameters() if head else ())]
 
     def prepare(self, samples: Sequence[TrainSample]) -> PolicyBatch:
         """Raw samples -> normalised tensors (do it once per dataset and index the batch per step)."""
@@ -271,6 +274,13 @@ class VLWAPolicy:
         has_vqa = np.array([s.answer is not None for s in samples])
         answer_ids, answer_valid = self.text_tokenizer.answer_batch([s.answer or "" for s in samples], ans_len)
         fast_t = torch.from_numpy(fast_ids)
+        has_object = np.array([s.object_offset is not None for s in samples], bool)
+        offsets = np.zeros((B, 3), np.float32)
+        for i, s in enumerate(samples):
+            if s.object_offset is not None:
+                if np.shape(s.object_offset) != (3,):
+                    raise ValueError(f"sample {i}: object_offset must be (3,), got {np.shape(s.object_offset)}")
+                offsets[i] = s.object_offset
         return PolicyBatch(
             obs=obs,
             state=state,
@@ -284,6 +294,8 @@ class VLWAPolicy:
             answer_ids=answer_ids,
             answer_valid=answer_valid & torch.from_numpy(has_vqa)[:, None],
             has_vqa=torch.from_numpy(has_vqa),
+            object_offset=torch.from_numpy(offsets),
+            has_object=torch.from_numpy(has_object),
         )
 
     @torch.no_grad()
@@ -300,7 +312,8 @@ class VLWAPolicy:
         return dataclasses.replace(batch, wm_features=torch.cat(feats), wm_valid=torch.cat(valids))
 
     def loss(self, batch: PolicyBatch, generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
-        """Stage-2/3 objective: l_FM L_FM + l_FAST L_FAST + l_VQA L_VQA, each on the samples that have it."""
+        """Stage-2/3 objective: l_FM L_FM + l_FAST L_FAST + l_VQA L_VQA (+ l_object L_object with the
+        object-offset head), each on the samples that have its supervision."""
         cfg = self.config
         vlm = self.model.vlm
         total = torch.zeros(())
@@ -330,6 +343,12 @@ class VLWAPolicy:
             vqa = vlm.vqa.loss(U[rows], U_valid[rows], batch.answer_ids[rows], batch.answer_valid[rows])
             total = total + cfg.lambda_vqa * vqa
             terms["vqa"] = vqa.item()
+        head = self.model.object_head
+        if head is not None and bool(batch.has_object.any()):
+            rows = batch.has_object.nonzero()[:, 0]
+            obj = head.loss(U[rows], U_valid[rows], batch.object_offset[rows])
+            total = total + cfg.lambda_object * obj
+            terms["object"] = obj.item()
         terms["total"] = total.item()
         return total, terms
 

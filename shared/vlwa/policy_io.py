@@ -44,6 +44,8 @@ class TrainSample:
     action/action_mask: (H, 130) target in the policy's action representation, unnormalised, built
     with `policy.action_space.chunk(...)`; None for samples without actions (e.g. VQA).
     answer: the VQA answer to `text` (then `text` is the question); None otherwise.
+    object_offset: (3,) the object to pick minus the tool position in the head-camera frame (metres),
+    the target of the object-offset head; None where the simulator does not define it.
     """
 
     composite: NDArray[np.uint8]
@@ -54,6 +56,7 @@ class TrainSample:
     action: NDArray | None = None
     action_mask: NDArray | None = None
     answer: str | None = None
+    object_offset: NDArray | None = None
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,8 @@ class PolicyBatch:
     answer_ids: Tensor  # (B, L_answer) long
     answer_valid: Tensor  # (B, L_answer) bool
     has_vqa: Tensor  # (B,) bool
+    object_offset: Tensor  # (B, 3) metres (zeros where has_object is False)
+    has_object: Tensor  # (B,) bool
     wm_features: Tensor | None = None  # (B, L_W, d_W) frozen D_t, see `VLWAPolicy.precompute_wm_features`
     wm_valid: Tensor | None = None  # (B, L_W) bool
 

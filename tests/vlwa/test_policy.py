@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -214,3 +216,24 @@ def test_canonical_targets_use_chunk_relative_poses(policy, random_state, rng) -
     ref, _ = canonicalize_chunk(emb, actions, state, np.eye(4), cams)
     assert np.array_equal(target, ref)
     assert np.allclose(target[:, 61:67], 0.0, atol=1e-6)  # the target equals the state: identity pose
+
+
+def test_object_head_trains_only_on_samples_with_an_offset(random_views, random_state, rng) -> None:
+    p = VLWAPolicy.random_init(PolicyConfig(wm=None, lambda_object=1.0))
+    samples = _train_samples(p, rng, random_views, random_state)
+    offset = np.array([0.1, -0.05, 0.2], np.float32)
+    samples[0] = dataclasses.replace(samples[0], object_offset=offset)
+    batch = p.prepare(samples)
+    assert batch.has_object.tolist() == [True, False, False, False]
+    np.testing.assert_array_equal(batch.object_offset[0].numpy(), offset)
+    total, terms = p.loss(batch, generator=_gen())
+    assert "object" in terms and terms["object"] > 0
+    total.backward()
+    head = p.model.object_head
+    assert head is not None and all(q.grad is not None for q in head.parameters())
+    assert {id(q) for q in head.parameters()} <= {id(q) for q in p.trainable_parameters()}
+    # Without an offset anywhere the term is absent; without the head (the default) there is no head.
+    assert "object" not in p.loss(p.prepare(samples[1:]), generator=_gen())[1]
+    assert VLWAPolicy.random_init(PolicyConfig(wm=None)).model.object_head is None
+    with pytest.raises(ValueError, match="object_offset"):
+        p.prepare([dataclasses.replace(samples[0], object_offset=np.zeros(2))])
