@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -48,3 +49,18 @@ def test_chunk_samples_carry_the_offset(arm7_episode) -> None:
     usable = np.ones(ep.num_steps, bool)
     usable[0] = False
     assert chunk_sample(ActionSpace("canonical"), ep, 0, 6, 32, usable=usable).object_offset is None
+
+
+def _meta(labels: tuple[str, ...], attrs: dict) -> SimpleNamespace:
+    return SimpleNamespace(meta=SimpleNamespace(subtask_labels=labels, object_attributes=attrs))
+
+
+def test_pick_object_of_every_kind_of_label() -> None:
+    box = {"category": "cube", "shape": "box"}
+    assert pick_object(_meta(("pick up the red cube", "put it"), {"cube": box, "bin": {"category": "bin"}})) == "cube"
+    item = {"category": "item", "shape": "cylinder"}
+    labels = ("open the drawer", "pick up the object", "put the object in the drawer")
+    assert pick_object(_meta(labels, {"item": item, "cabinet": {"category": "cabinet"}})) == "item"
+    assert pick_object(_meta(("open the drawer", "close the drawer"), {"item": item})) is None
+    two = {"cube_a": box, "cube_b": box}
+    assert pick_object(_meta(("pick up the left cube",), two)) is None  # ambiguous: no target

@@ -27,6 +27,9 @@ def pick_object(ep: Episode) -> str | None:
     attrs = ep.meta.object_attributes
     nouns = {key: object_noun(key, a) for key, a in attrs.items()}
     keys = [k for k, noun in nouns.items() if noun in phrase.split()]
+    if not keys and "object" in phrase.split():
+        # drawer_stow says "the object" for its one loose item, whatever its shape.
+        keys = [k for k, a in attrs.items() if a.get("category") == "item"]
     return keys[0] if len(keys) == 1 else None
 
 
