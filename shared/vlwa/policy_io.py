@@ -44,7 +44,8 @@ class TrainSample:
     action/action_mask: (H, 130) target in the policy's action representation, unnormalised, built
     with `policy.action_space.chunk(...)`; None for samples without actions (e.g. VQA).
     answer: the VQA answer to `text` (then `text` is the question); None otherwise.
-    object_offset: (3,) the object to pick minus the tool position in the head-camera frame (metres),
+    object_offset: (3,) the current subtask's object (the one to pick, then its destination) minus the
+    tool position in the head-camera frame (metres),
     the target of the object-offset head; None where the simulator does not define it.
     """
 

@@ -4,8 +4,8 @@
   the next H recorded actions in the policy's action representation (`ActionSpace.chunk`: canonical
   slots with camera-frame chunk-relative ee poses, or the padded ablation). Actions past the episode's
   end repeat the last one and are masked, so they never teach anything.
-  Chunk samples also carry the pick object's offset from the hand where it is defined
-  (`object_targets.pick_offset`), the target of the policy's optional object-offset head.
+  Chunk samples also carry the current subtask object's offset from the hand where it is defined
+  (`object_targets.target_offset`), the target of the policy's optional object-offset head.
 - `vqa_sample(ep, t, qa)`: the same views with a generated question as the text and its answer.
 
 FAST targets are not built here: `VLWAPolicy.prepare` tokenises every whole, fully valid chunk with
@@ -18,7 +18,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from services.central_learner.training.object_targets import pick_offset
+from services.central_learner.training.object_targets import target_offset
 from services.central_learner.training.vqa import QA, questions
 from shared.embodiments import get_embodiment
 from shared.recording import Episode
@@ -64,7 +64,7 @@ def chunk_sample(
 ) -> TrainSample:
     image, present = observation(ep, t, image_size)
     target, mask = chunk_target(space, ep, t, horizon, usable)
-    offset = pick_offset(ep, t) if usable is None or usable[t] else None
+    offset = target_offset(ep, t) if usable is None or usable[t] else None
     return TrainSample(image, present, ep.language, ep.meta.embodiment, ep.state[t], target, mask, object_offset=offset)
 
 
