@@ -23,15 +23,21 @@
 #   stage-1 targets met (LAM gap 0.48 over all sources). Stages 2-3 not rerun on the larger corpus yet.
 # Measured (docs/results/training_medium.md): stage 1 997 s wall / 392 CPU-s (load 10-12 falling to 3);
 #   stage 2 91 s and stage 3 162 s once the load fell to 1-3; evaluation 58 s for 80 trials.
+# 2026-12-14 (docs/results/training_probes_v5.md): 100 noisier (1.0) arm7 demonstrations per task, the
+#   object-offset head and 16 keypoint tokens, stage 3 3500 steps. Stages 1-3 in ~48 CPU-minutes: seen
+#   PnP-Easy 26.25, seen average 16.8; the same stage 3 alone (model.wm=null, stage2=null) 58.75 / 36.7.
 name: medium
 seed: 0
 run_dir: runs/medium
 data:
-  dirs: [data/medium/arm7, data/medium/biarm, data/medium/human]
+  dirs: [data/medium/arm7, data/medium/arm7_noisy, data/medium/biarm, data/medium/human]
   generate:
     - {source: arm7, tasks: [cube_in_bin, block_on_mat, peg_in_hole, drawer_stow], episodes: 40, noise: 0.3, seed: 1, out: data/medium/arm7}
+    - {source: arm7, tasks: [cube_in_bin, block_on_mat, peg_in_hole, drawer_stow], episodes: 100, noise: 1.0, seed: 11, out: data/medium/arm7_noisy}
     - {source: biarm, tasks: [cube_in_bin, block_on_mat, cubes_in_bin], episodes: 40, noise: 0.3, seed: 2, out: data/medium/biarm}
     - {source: human, tasks: [cube_in_bin, block_on_mat], episodes: 40, noise: 0.3, seed: 3, out: data/medium/human}
+model:
+  policy: {lambda_object: 1.0, vlm: {vision: {keypoints: 16}}}
 stage1:
   gap: 2
   data: {sources: [arm7, biarm, human], channel: implicit, episodes_per_group: 40}
@@ -44,6 +50,6 @@ stage2:
   vqa_per_episode: 4
 stage3:
   data: {sources: [arm7], channel: explicit, splits: [seen], step_stride: 2}
-  optim: {steps: 1500, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 250}
+  optim: {steps: 3500, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 250}
   vqa_per_episode: 4
 evaluation: {splits: [seen, stg], trials: 20, chunk_steps: 8, videos: 1}
