@@ -1,11 +1,12 @@
 """The object-offset head: where the current subtask's object is relative to the hand, read from U_t.
 
 A learned query attends over the VLM's tokens and an MLP regresses the offset (the object to pick, or
-after the pick-up its destination, minus the tool; head-camera frame; in units of `OFFSET_SCALE`). Trained with simulator ground truth next to the
-flow-matching loss (`PolicyConfig.lambda_object`), it gives the vision encoder a dense localisation
-signal: the flow-matching loss alone left the first chunk of a stage-3 policy 7 cm off on its own
-training layouts after 2500 steps, while this regression alone localised the object to 0.5 cm on
-them (1.75 cm held out) in 1000 steps of the same encoder (docs/results/training_probes_v5.md).
+after the pick-up its destination, minus the tool; head-camera frame; in units of `OFFSET_SCALE`).
+Trained with simulator ground truth next to the flow-matching loss (`PolicyConfig.lambda_object`), it
+gives the vision encoder a dense localisation signal: the flow-matching loss alone left the first
+chunk of a stage-3 policy 7 cm off on its own training layouts after 2500 steps, while this
+regression alone localised the object to 0.5 cm on them (1.75 cm held out) in 1000 steps of the same
+encoder (`benchmarks/localisation_probe.py`, docs/results/training_probes_v5.md).
 """
 
 from __future__ import annotations
