@@ -12,6 +12,11 @@ bar per variant:
 
 Stage-1 work is shared where it is identical: ``no_explicit`` uses the full model's stage 1 as it is,
 and ``standard_wm`` its frame autoencoder and text tokenizer (it trains its own LAC-WM).
+
+A variant that finished (``<out>/<variant>/ablation_row.json``) is not trained again, and the table holds
+every finished variant under `--out`: a rerun resumes, and variants can run as separate processes
+(``--variants no_wm`` beside ``--variants full``; ``standard_wm`` and ``no_explicit`` need the full
+model's stage 1 first) with the last one to finish writing the whole table.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 VARIANTS = ("full", "no_wm", "standard_wm", "no_explicit")
+ROW_FILE = "ablation_row.json"
 DESCRIPTIONS = {
     "full": "full model",
     "no_wm": "without world model",
@@ -118,6 +124,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for variant in a.variants:
         recipe = variant_recipe(base, variant)
         run_dir = out / variant
+        if (run_dir / ROW_FILE).is_file():
+            print(f"{variant}: finished earlier ({run_dir / ROW_FILE})", flush=True)
+            continue
         run_dir.mkdir(parents=True, exist_ok=True)
         share_stage1(variant, out / "full", run_dir)
         wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -137,9 +146,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             progress=not a.no_progress,
         )
         rep = run_benchmark(PolicyController(policy), config, run_dir / "eval", variant, version=policy.info.version)
-        rows[variant] = rep["headline"]
-        timings[variant] = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
-        print(json.dumps({variant: rows[variant]}, indent=1), flush=True)
+        seconds = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
+        (run_dir / ROW_FILE).write_text(json.dumps({"scores": rep["headline"], "seconds": seconds}, indent=1))
+        print(json.dumps({variant: rep["headline"]}, indent=1), flush=True)
+    for variant in VARIANTS:
+        if (out / variant / ROW_FILE).is_file():
+            row = json.loads((out / variant / ROW_FILE).read_text())
+            rows[variant], timings[variant] = row["scores"], row["seconds"]
     table = {"recipe": base.name, "variants": {v: DESCRIPTIONS[v] for v in rows}, "scores": rows, "seconds": timings}
     (out / "ablation.json").write_text(json.dumps(table, indent=1))
     (out / "ablation.md").write_text(markdown_table(rows) + "\n")

@@ -68,11 +68,15 @@ def test_evaluate_cli(trained: Path, tmp_path: Path) -> None:
 
 def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
     config = write_recipe(tmp_path / "tiny.yaml", tiny_recipe(episodes_dir, tmp_path / "run"))
-    table = ablations.main([
-        "--config", str(config), "--out", str(tmp_path / "abl"), "--trials", "1", "--splits", "seen",
-        "--tasks", "cube_in_bin", "--no-progress",
-    ])  # fmt: skip
+    args = ["--config", str(config), "--out", str(tmp_path / "abl"), "--trials", "1", "--splits", "seen",
+            "--tasks", "cube_in_bin", "--no-progress"]  # fmt: skip
+    assert list(ablations.main([*args, "--variants", "no_wm", "full"])["scores"]) == ["full", "no_wm"]
+    weights = tmp_path / "abl" / "full" / "stage3" / "policy" / "weights.safetensors"
+    trained_at = weights.stat().st_mtime_ns
+    # The rerun trains only the variants that have not finished and tabulates all four.
+    table = ablations.main(args)
     assert list(table["scores"]) == list(ablations.VARIANTS)
+    assert weights.stat().st_mtime_ns == trained_at
     assert all("seen/AVG" in row for row in table["scores"].values())
     assert VLWAPolicy.load(tmp_path / "abl" / "no_wm" / "stage3" / "policy").config.wm is None
     assert VLWAPolicy.load(tmp_path / "abl" / "no_explicit" / "stage3" / "policy").config.action_space == "padded"

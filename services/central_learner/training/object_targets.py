@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from services.central_learner.training.vqa import holding_spans, object_noun
 from shared.recording import Episode
 
-ALIASES = {"fixture": ("hole",)}
+ALIASES = {"fixture": ("hole",), "cabinet": ("drawer",)}
 """Other words labels use for an object of this category ("insert the peg into the hole")."""
 NOT_TARGETS = ("cabinet",)
 """Categories whose placement is not where the hand goes (a cabinet's drawer handle moves with the drawer)."""
