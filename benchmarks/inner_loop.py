@@ -111,7 +111,7 @@ def main() -> None:
                     "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
                     "TANDEM_EDGE_RESIDUAL": json.dumps(
                         {"bound": args.bound, "explore_std": args.explore_std, "horizon": config.expert.horizon,
-                         "embedding_dim": config.embedding_dim}
+                         "embedding_dim": config.vlm.dim}
                     ),
                     "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd, "intervention_bc": args.intervention_bc}),
                     "TANDEM_EDGE_PUBLISH_EVERY": "50",

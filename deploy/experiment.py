@@ -120,7 +120,7 @@ def task_demos(post_training: Path, task: str, out: Path) -> Path:
 def edge_settings(cfg: ExperimentConfig, policy: PolicyConfig, demos: Path | None) -> dict[str, str]:
     """The edge's residual and TD3 settings; `demos` (the inner loop's prior) None: the inner loop is off."""
     residual = {"bound": cfg.bound, "explore_std": cfg.explore_std, "horizon": policy.expert.horizon,
-                "embedding_dim": policy.embedding_dim}  # fmt: skip
+                "embedding_dim": policy.vlm.dim}  # fmt: skip
     settings = {
         "TANDEM_EDGE_GATE_PHASES": json.dumps(list(cfg.gate)), "TANDEM_EDGE_RESIDUAL": json.dumps(residual),
         "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": cfg.utd}), "TANDEM_EDGE_PUBLISH_EVERY": str(cfg.publish_every),

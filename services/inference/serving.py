@@ -69,8 +69,8 @@ def adapter_mismatch(adapter: Adapter, served: Served) -> str | None:
     cfg, policy = adapter.actor.config, served.policy.config
     if cfg.horizon != policy.expert.horizon:
         return f"adapter horizon {cfg.horizon} != VLWA horizon {policy.expert.horizon}"
-    if cfg.embedding_dim != policy.embedding_dim:
-        return f"adapter embedding size {cfg.embedding_dim} != VLWA embedding size {policy.embedding_dim}"
+    if cfg.embedding_dim != policy.vlm.dim:
+        return f"adapter embedding size {cfg.embedding_dim} != VLWA embedding size {policy.vlm.dim}"
     return None
 
 

@@ -269,12 +269,6 @@ class PolicyConfig:
         if self.wm is not None and self.wm.vision.image_size != self.vlm.vision.image_size:
             raise ValueError("policy: the VLM and the world model must see the same image size")
 
-    @property
-    def embedding_dim(self) -> int:
-        """Size of the embedding given to the edge's residual: the pooled U_t, then the object head's
-        3-D offset when the policy has one (`VLWAPolicy.embedding`)."""
-        return self.vlm.dim + (3 if self.lambda_object > 0 else 0)
-
 
 C = TypeVar("C")
 

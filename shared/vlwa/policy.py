@@ -43,7 +43,7 @@ from shared.vlwa.config import PolicyConfig, from_dict, to_dict
 from shared.vlwa.expert import ActionExpert
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer
-from shared.vlwa.object_head import OFFSET_SCALE, ObjectHead
+from shared.vlwa.object_head import ObjectHead
 from shared.vlwa.observation import Observation, observation_arrays, stack_observations
 from shared.vlwa.policy_io import ActRequest, ActResult, PolicyBatch, TrainSample
 from shared.vlwa.text import PAD_ID, SEED_CORPUS, TextTokenizer
@@ -173,14 +173,10 @@ class VLWAPolicy:
         with torch.no_grad():
             return wm.features(obs.truncate_text(wm.config.text.max_len))
 
-    def _embed(self, U: Tensor, valid: Tensor) -> Tensor:
-        """(B, embedding_dim): the mean of the valid U_t tokens, then the object head's offset in units of
-        OFFSET_SCALE. The offset is what made the base policy localise (docs/results/training_probes_v5.md);
-        the residual gets it as three explicit numbers rather than having to decode it from the mean."""
+    @staticmethod
+    def _pool(U: Tensor, valid: Tensor) -> Tensor:
         w = valid.to(U.dtype)[..., None]
-        pooled = (U * w).sum(1) / w.sum(1).clamp_min(1.0)
-        head = self.model.object_head
-        return pooled if head is None else torch.cat([pooled, head(U, valid) / OFFSET_SCALE], dim=1)
+        return (U * w).sum(1) / w.sum(1).clamp_min(1.0)
 
     # ----- inference ----------------------------------------------------------------------------
 
@@ -200,7 +196,7 @@ class VLWAPolicy:
         H = self.config.expert.horizon
         noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests])
         chunks = self.model.expert.sample(ctx, noise, steps).numpy()
-        embeddings = self._embed(U, U_valid).numpy()
+        embeddings = self._pool(U, U_valid).numpy()
         results: list[ActResult | None] = [None] * len(requests)
         # Native conversion per embodiment, all its chunks at once (one batched pose conversion).
         for name in dict.fromkeys(r.embodiment for r in requests):
@@ -229,14 +225,14 @@ class VLWAPolicy:
     def embedding(
         self, views: Mapping[str, NDArray | None], instruction: str, state: NDArray, embodiment: str
     ) -> NDArray[np.float32]:
-        """(embedding_dim,) visual/semantic embedding for the edge's residual policy (`_embed`).
+        """(d,) visual/semantic embedding for the edge's residual policy: the mean of the valid U_t tokens.
 
         It depends on the views and the instruction; `state` and `embodiment` are checked (so a bad
         request fails here as it would in `act`) but the residual policy takes the state separately.
         """
         self.action_space.state(get_embodiment(embodiment), state)
         U, U_valid = self.model.vlm(self._views([ActRequest(views, instruction, state, embodiment)]))
-        return self._embed(U, U_valid)[0].numpy()
+        return self._pool(U, U_valid)[0].numpy()
 
     # ----- training -----------------------------------------------------------------------------
 

@@ -8,12 +8,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.inference.serving import Adapter, Served, adapter_mismatch
 from shared.artifacts import bundle_files
 from shared.canonical import CANONICAL_DIM
 from shared.embodiments import get_embodiment
 from shared.residual import ResidualActor, ResidualConfig, apply_residual, from_blob, interpolation_matrix, to_blob
-from shared.vlwa import PolicyConfig, VLWAPolicy
 
 
 def inputs(rng: np.random.Generator, B: int = 3, H: int = 16, E: int = 128) -> tuple[np.ndarray, ...]:
@@ -77,15 +75,3 @@ def test_bad_blobs_and_configs_are_refused_by_name() -> None:
         ResidualConfig(dims=(1, 1))
     with pytest.raises(ValueError, match="knots"):
         ResidualConfig(knots=17)
-
-
-def test_an_adapter_must_fit_the_served_embedding_size() -> None:
-    """With the object-offset head the embedding is the pooled U_t plus 3 numbers; adapters must match it."""
-    policy = VLWAPolicy.random_init(PolicyConfig(wm=None, lambda_object=1.0))
-    served = Served(policy, 1, "random_init", 0.0)
-
-    def adapter(dim: int) -> Adapter:
-        return Adapter(ResidualActor(ResidualConfig(embedding_dim=dim)), 1, None, 0.0)
-
-    assert adapter_mismatch(adapter(policy.config.vlm.dim + 3), served) is None
-    assert "embedding size 128 != VLWA embedding size 131" in str(adapter_mismatch(adapter(128), served))

@@ -18,7 +18,6 @@ from shared.vlwa import ActRequest, PolicyConfig, PolicyInfo, TrainSample, VLWAP
 from shared.vlwa.config import WMConfig
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer, QuantileStats
-from shared.vlwa.object_head import OFFSET_SCALE
 from shared.vlwa.wm import LACWM
 
 INSTRUCTION = "pick up the red cube and place it in the bin"
@@ -238,16 +237,3 @@ def test_object_head_trains_only_on_samples_with_an_offset(random_views, random_
     assert VLWAPolicy.random_init(PolicyConfig(wm=None)).model.object_head is None
     with pytest.raises(ValueError, match="object_offset"):
         p.prepare([dataclasses.replace(samples[0], object_offset=np.zeros(2))])
-
-
-def test_embedding_ends_with_the_object_heads_offset(random_views, random_state, rng) -> None:
-    p = VLWAPolicy.random_init(PolicyConfig(wm=None, lambda_object=1.0))
-    r = _requests(rng, random_views, random_state)[0]
-    e = p.embedding(r.views, r.instruction, r.state, r.embodiment)
-    assert e.shape == (p.config.embedding_dim,) == (p.config.vlm.dim + 3,)
-    with torch.no_grad():
-        U, valid = p.model.vlm(p._views([r]))
-        offset = p.model.object_head(U, valid)[0].numpy() / OFFSET_SCALE
-    np.testing.assert_allclose(e[-3:], offset, atol=1e-5)
-    np.testing.assert_allclose(e, p.act(r.views, r.instruction, r.state, r.embodiment).embedding, atol=1e-5)
-    assert VLWAPolicy.random_init(PolicyConfig(wm=None)).config.embedding_dim == p.config.vlm.dim
