@@ -72,6 +72,10 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--demos", type=int, default=20, help="post-training demonstrations (seen split) for the prior")
     p.add_argument("--gate", nargs="+", default=["approach", "grasp", "place"], help="phases the residual acts in")
     p.add_argument("--bound", type=float, default=0.05, help="residual bound (m / gripper fraction)")
+    p.add_argument(
+        "--bounds", type=float, nargs="*", default=[],
+        help="per-dimension bounds (ee x, y, z in m, gripper fraction); default: --bound for each",
+    )  # fmt: skip
     p.add_argument("--explore-std", type=float, default=0.3, help="explore-mode residual noise (fraction of bound)")
     p.add_argument("--utd", type=float, default=2.0, help="gradient updates per rollout transition")
     p.add_argument(
@@ -110,8 +114,8 @@ def main() -> None:
                     "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
                     "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
                     "TANDEM_EDGE_RESIDUAL": json.dumps(
-                        {"bound": args.bound, "explore_std": args.explore_std, "horizon": config.expert.horizon,
-                         "embedding_dim": config.vlm.dim}
+                        {"bound": args.bound, "bounds": args.bounds, "explore_std": args.explore_std,
+                         "horizon": config.expert.horizon, "embedding_dim": config.vlm.dim}
                     ),
                     "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd, "intervention_bc": args.intervention_bc}),
                     "TANDEM_EDGE_PUBLISH_EVERY": "50",

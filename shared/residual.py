@@ -5,7 +5,7 @@ The VLWA stays frozen; an edge actor trains a `ResidualActor` and announces it (
 names it. Both sides call `apply_residual`, so "base plus residual" means the same thing everywhere.
 
 The residual lives in a downsampled low-dimensional space: `knots` values for each of a few canonical
-dimensions (default: right end-effector translation and gripper), bounded to [-bound, bound] and
+dimensions (default: right end-effector translation and gripper), each bounded (`dim_bounds`) and
 linearly interpolated over the chunk (`interpolation_matrix`). The last layer starts at zero, so a fresh
 adapter is exactly the base policy. Inputs: the reference chunk at those dimensions, the VLWA's visual
 embedding and the (130,) canonical state, standardised by shift/scale buffers that travel with the
@@ -55,9 +55,12 @@ class ResidualConfig:
     hidden: tuple[int, ...] = (256, 256)
     bound: float = 0.05
     """largest residual, in canonical units (m for positions, fraction for the gripper)"""
+    bounds: tuple[float, ...] = ()
+    """per-dimension largest residuals in `dims` order (metres and gripper fractions differ in scale);
+    empty: `bound` for every dimension"""
     explore_std: float = 0.0
     """std of the Gaussian noise added to the residual of an explore-mode request, as a fraction of
-    `bound` (clipped to the bound afterwards); eval-mode requests always get the deterministic residual"""
+    each dimension's bound (clipped to it afterwards); eval-mode requests always get the deterministic residual"""
 
     def __post_init__(self) -> None:
         if not self.dims or len(set(self.dims)) != len(self.dims):
@@ -68,8 +71,15 @@ class ResidualConfig:
             raise ValueError(f"residual: knots must be in [1, horizon={self.horizon}], got {self.knots}")
         if self.bound <= 0 or self.embedding_dim < 1 or any(h < 1 for h in self.hidden):
             raise ValueError("residual: bound, embedding_dim and hidden widths must be positive")
+        if self.bounds and (len(self.bounds) != len(self.dims) or min(self.bounds) <= 0):
+            raise ValueError(f"residual: bounds must be {len(self.dims)} positive values (one per dim): {self.bounds}")
         if not 0.0 <= self.explore_std <= 1.0:
             raise ValueError(f"residual: explore_std must be in [0, 1], got {self.explore_std}")
+
+    @property
+    def dim_bounds(self) -> tuple[float, ...]:
+        """The largest residual of each dimension, in `dims` order."""
+        return self.bounds or (self.bound,) * len(self.dims)
 
     @property
     def input_dim(self) -> int:
@@ -137,6 +147,7 @@ class ResidualActor(nn.Module):
         nn.init.zeros_(self.head.weight)  # start exactly at the base policy
         nn.init.zeros_(self.head.bias)
         self.register_buffer("dims", torch.tensor(config.dims), persistent=False)
+        self.register_buffer("bounds", torch.tensor(config.dim_bounds), persistent=False)
         self.register_buffer("interp", interpolation_matrix(config.horizon, config.knots), persistent=False)
 
     def inputs(self, reference_low: Tensor, embedding: Tensor, state: Tensor) -> Tensor:
@@ -145,10 +156,10 @@ class ResidualActor(nn.Module):
         return (x - self.input_shift) / self.input_scale
 
     def act_low(self, reference_low: Tensor, embedding: Tensor, state: Tensor) -> Tensor:
-        """The residual from the low-dim reference (B, H, D): (B, knots, D) in [-bound, bound]."""
+        """The residual from the low-dim reference (B, H, D): (B, knots, D) within each dimension's bound."""
         cfg = self.config
         out = self.head(self.body(self.inputs(reference_low, embedding, state))).view(-1, cfg.knots, len(cfg.dims))
-        return cfg.bound * torch.tanh(out)
+        return self.bounds * torch.tanh(out)
 
     def forward(self, reference: Tensor, embedding: Tensor, state: Tensor) -> Tensor:
         return self.act_low(reference[:, :, self.dims], embedding, state)
@@ -186,9 +197,9 @@ def apply_residual(
     low = actor(ref, torch.as_tensor(embedding, dtype=torch.float32), torch.as_tensor(state, dtype=torch.float32))
     cfg = actor.config
     if explore is not None and cfg.explore_std > 0 and bool(np.any(explore)):
-        noise = torch.randn(low.shape, generator=generator) * (cfg.explore_std * cfg.bound)
+        noise = torch.randn(low.shape, generator=generator) * (cfg.explore_std * actor.bounds)
         rows = torch.as_tensor(np.asarray(explore, dtype=bool))
-        low = torch.where(rows[:, None, None], (low + noise).clamp(-cfg.bound, cfg.bound), low)
+        low = torch.where(rows[:, None, None], (low + noise).clamp(-actor.bounds, actor.bounds), low)
     refined = (ref + actor.expand(low)) * torch.as_tensor(mask, dtype=torch.float32)[:, None, :]
     return refined.numpy(), low.numpy()
 

@@ -13,7 +13,8 @@ bar per variant:
 Stage-1 work is shared where it is identical: ``no_explicit`` uses the full model's stage 1 as it is,
 and ``standard_wm`` its frame autoencoder and text tokenizer (it trains its own LAC-WM).
 
-A variant that finished (``<out>/<variant>/ablation_row.json``) is not trained again, and the table holds
+A variant that finished (``<out>/<variant>/ablation_row.json``, with the recipe and evaluation settings it
+was measured with; a rerun with other ones stops with an error) is not trained again, and the table holds
 every finished variant under `--out`: a rerun resumes, and variants can run as separate processes
 (``--variants no_wm`` beside ``--variants full``; ``standard_wm`` and ``no_explicit`` need the full
 model's stage 1 first) with the last one to finish writing the whole table.
@@ -75,6 +76,17 @@ def share_stage1(variant: str, full_dir: Path, run_dir: Path) -> None:
             dst.symlink_to(os.path.relpath(src, stage1))
 
 
+def check_same_setup(row_file: Path, setup: dict[str, Any]) -> None:
+    """A finished row is reused only for the recipe and evaluation it was measured with."""
+    stored = json.loads(row_file.read_text())
+    changed = [k for k, v in setup.items() if stored.get(k) != v]
+    if changed:
+        raise SystemExit(
+            f"{row_file} was measured with another {' and '.join(changed)} than this run's; "
+            "use another --out, or delete that variant's directory to measure it again"
+        )
+
+
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:
     from services.central_learner.evaluation.figures import SEEN_COLUMNS, UNSEEN_COLUMNS
 
@@ -121,10 +133,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ev = base.evaluation
     rows: dict[str, dict[str, float]] = {}
     timings: dict[str, dict[str, float]] = {}
+    evaluation = {
+        "splits": list(a.splits or ev.splits),
+        "trials": a.trials or ev.trials,
+        "tasks": list(a.tasks) if a.tasks else None,
+        "chunk_steps": ev.chunk_steps,
+    }
     for variant in a.variants:
         recipe = variant_recipe(base, variant)
         run_dir = out / variant
+        setup = {"recipe": recipe.model_dump(mode="json"), "evaluation": evaluation}
         if (run_dir / ROW_FILE).is_file():
+            check_same_setup(run_dir / ROW_FILE, setup)
             print(f"{variant}: finished earlier ({run_dir / ROW_FILE})", flush=True)
             continue
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -137,8 +157,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         train_wall, train_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         policy = VLWAPolicy.load(policy_dir(run_dir, "stage3"))
         config = HarnessConfig(
-            splits=tuple(a.splits or ev.splits),
-            trials=a.trials or ev.trials,
+            splits=tuple(evaluation["splits"]),
+            trials=evaluation["trials"],
             tasks=tuple(a.tasks) if a.tasks else None,
             chunk_steps=ev.chunk_steps,
             videos=ev.videos,
@@ -147,7 +167,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         )
         rep = run_benchmark(PolicyController(policy), config, run_dir / "eval", variant, version=policy.info.version)
         seconds = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
-        (run_dir / ROW_FILE).write_text(json.dumps({"scores": rep["headline"], "seconds": seconds}, indent=1))
+        row = {"scores": rep["headline"], "seconds": seconds, **setup}
+        (run_dir / ROW_FILE).write_text(json.dumps(row, indent=1))
         print(json.dumps({variant: rep["headline"]}, indent=1), flush=True)
     for variant in VARIANTS:
         if (out / variant / ROW_FILE).is_file():

@@ -85,7 +85,8 @@ TEXT_COLUMNS = ("source", "episode_id", "recording")
 def low_dim_action(cfg: ResidualConfig, executed: NDArray, reference: NDArray) -> F32:
     """(steps, D) executed and (H, D) reference -> the critic's (knots, D) action, within the bound."""
     knots = executed_knots(executed, reference, cfg.horizon, cfg.knots)
-    return np.clip(knots, -cfg.bound, cfg.bound).astype(np.float32)
+    bounds = np.asarray(cfg.dim_bounds)
+    return np.clip(knots, -bounds, bounds).astype(np.float32)
 
 
 class ReplayBuffer:

@@ -119,7 +119,6 @@ class TD3:
 
     def __init__(self, residual: ResidualConfig, config: TD3Config, seed: int = 0) -> None:
         torch.manual_seed(seed)
-        self.residual = residual
         self.config = config
         self.actor = ResidualActor(residual)
         D = len(residual.dims)
@@ -157,7 +156,7 @@ class TD3:
 
     def update(self, b: Batch, *, update_actor: bool) -> dict[str, float]:
         """One critic step (and, every `policy_delay` steps when `update_actor`, one actor step)."""
-        cfg, bound = self.config, self.residual.bound
+        cfg, bound = self.config, self.actor.bounds  # (D,): every residual is compared in units of its bound
         obs = self.actor.inputs(b["reference"], b["embedding"], b["state"])
         next_obs = self.actor.inputs(b["next_reference"], b["next_embedding"], b["next_state"])
         with torch.no_grad():
@@ -200,7 +199,7 @@ class TD3:
             self.actor_opt.step()
             _soft_update(self.actor_target, self.actor, cfg.tau)
             self.actor_updates += 1
-            out |= {"actor_loss": actor_loss.item(), "residual_rms": l2.detach().mean().sqrt().item() * bound}
+            out |= {"actor_loss": actor_loss.item(), "residual_rms": low.detach().square().mean().sqrt().item()}
         return out
 
     # ----- checkpoints ---------------------------------------------------------------------------

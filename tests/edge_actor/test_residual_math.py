@@ -94,6 +94,30 @@ def test_exploration_noise_only_on_explore_rows_and_within_the_bound() -> None:
     assert (low_eval == 0).all()
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.lists(st.floats(1e-3, 1.0), min_size=4, max_size=4), st.integers(0, 2**31 - 1))
+def test_each_dimension_stays_within_its_own_bound(bounds: list[float], seed: int) -> None:
+    cfg = ResidualConfig(bounds=tuple(bounds), explore_std=1.0, hidden=(16,))
+    actor = ResidualActor(cfg)
+    torch.manual_seed(seed)
+    torch.nn.init.normal_(actor.head.weight, std=10.0)  # saturate the tanh: outputs reach the bounds
+    ref, emb, state, mask = _inputs(cfg, 8)
+    for explore in (None, np.ones(8, bool)):
+        noise = torch.Generator().manual_seed(seed)
+        _, low = apply_residual(actor, ref, emb, state, mask, explore=explore, generator=noise)
+        peak = np.abs(low).max(axis=(0, 1))
+        assert (peak <= np.array(bounds, np.float32) * (1 + 1e-6)).all()
+        assert (peak > 0.5 * np.array(bounds)).all()  # and each dimension uses its own range, not the smallest
+
+
+def test_bounds_must_match_the_dims() -> None:
+    with pytest.raises(ValueError, match="bounds must be 4 positive values"):
+        ResidualConfig(bounds=(0.05, 0.5))
+    with pytest.raises(ValueError, match="bounds must be 4 positive values"):
+        ResidualConfig(bounds=(0.05, 0.05, 0.0, 0.5))
+    assert ResidualConfig(bound=0.02).dim_bounds == (0.02,) * 4
+
+
 def test_blob_round_trip_keeps_weights_and_input_stats() -> None:
     cfg = ResidualConfig(knots=3, hidden=(32,))
     actor = ResidualActor(cfg)

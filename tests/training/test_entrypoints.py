@@ -84,6 +84,9 @@ def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
     assert std is not None and not std.latent_conditioning
     assert not (tmp_path / "abl" / "standard_wm" / "stage1" / "lam").exists()
     assert "without explicit alignment" in (tmp_path / "abl" / "ablation.md").read_text()
+    # A finished row is not reused for another evaluation (or recipe): the rerun stops, naming what changed.
+    with pytest.raises(SystemExit, match="another evaluation"):
+        ablations.main([*args[:4], "--trials", "2", *args[6:]])
 
 
 def test_data_command_generates_only_what_is_missing(tmp_path: Path) -> None:
