@@ -88,6 +88,10 @@ def parse_args() -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument("--operator-budget", type=int, default=60, help="most env steps one takeover drives")
     p.add_argument(
+        "--takeover-penalty", type=float, default=0.0,
+        help="reward subtracted from the policy's decision before each takeover (SimSettings.takeover_penalty)",
+    )  # fmt: skip
+    p.add_argument(
         "--train-max-steps", type=int, default=None,
         help="step limit of training episodes (default: the task's); evaluation keeps the task's limit",
     )  # fmt: skip
@@ -138,6 +142,7 @@ def main() -> None:
                     "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
                     "--image-size", str(image_size), "--operator.stall-decisions", str(args.stall_decisions),
                     "--operator.hold", args.operator_hold, "--operator.budget-steps", str(args.operator_budget),
+                    "--takeover-penalty", str(args.takeover_penalty),
                     *([] if args.train_max_steps is None else ["--max-steps", str(args.train_max_steps)]),
                 ]
             )  # fmt: skip

@@ -80,6 +80,10 @@ class SimSettings(BaseSettings):
     max_steps: int | None = Field(None, ge=1, description="env steps per episode (default: the task's limit)")
     episodes: int = Field(0, ge=0, description="episodes per env before the worker exits (0: run until stopped)")
     reward: RewardMode = Field("progress", description="progress (subtask increments) or sparse (1 on success)")
+    takeover_penalty: float = Field(
+        0.0, ge=0.0, description="subtracted from the reward of the policy's decision after which an operator took "
+        "over (the intervention as feedback on the policy's last action, as RLIF does)",
+    )  # fmt: skip
     use_residual: bool = Field(True, description="name the edge's residual adapter in POST /act")
     residual_knots: int = Field(4, ge=1, description="knots of the edge's residual (to report its low-dim action)")
     act_timeout_s: float = Field(10.0, gt=0, description="timeout of one POST /act")

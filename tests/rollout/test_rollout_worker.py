@@ -165,7 +165,7 @@ def test_simulated_operator_takes_over_a_stalled_policy_and_releases(
     worker = stack.worker(
         tmp_path, "--max-steps", "400", "--operator.enabled", "true", "--operator.api-url", api.url,
         "--operator.stall-decisions", "2", "--operator.stray-decisions", "0", "--operator.budget-steps", "80",
-        node_id="sim-sim", edge_id="edge-sim",
+        "--takeover-penalty", "0.25", node_id="sim-sim", edge_id="edge-sim",
     )  # fmt: skip
 
     def released() -> bool:
@@ -180,6 +180,8 @@ def test_simulated_operator_takes_over_a_stalled_policy_and_releases(
     # The random-init policy made no progress for two decisions, so the expert took over for up to 80
     # steps, until the pick was done, then handed back.
     assert all(not t.intervention for t in ts[:first]) and first >= 2
+    # The policy's decision that the takeover followed carries the penalty (it made no progress), no other.
+    assert ts[first - 1].reward == -0.25 and all(t.reward >= 0 for t in ts[: first - 1] + segment)
     assert sum(len(t.executed_action) for t in segment) <= 80
     assert segment[-1].progress >= 0.5 or sum(len(t.executed_action) for t in segment) == 80
     assert [c[0] for c in api.calls[:2]] == ["takeover", "release"]

@@ -186,7 +186,7 @@ class EnvSlot:
                 response = self._act(run)
                 if response is None:
                     break
-                decision = self._decide(run, mode, response, self._start(run, response))
+                decision = self._decide(run, mode, response, self._start(run, response, mode != "policy"))
                 if decision is not None and decision.end:
                     end = decision.end
                     break
@@ -209,8 +209,10 @@ class EnvSlot:
             self._answer = (at, response)
         return response
 
-    def _start(self, run: EpisodeRun, response: ActResponse) -> DecisionStart:
-        """The decision's start; it completes the previous decision's transition, which goes out now."""
+    def _start(self, run: EpisodeRun, response: ActResponse, taken_over: bool) -> DecisionStart:
+        """The decision's start; it completes the previous decision's transition, which goes out now.
+        `taken_over`: an operator drives from here, so a previous decision of the policy's gets the
+        takeover penalty."""
         env = self.env
         start = DecisionStart(
             state=np.asarray(env.last_obs["state"], dtype=np.float32),
@@ -220,13 +222,15 @@ class EnvSlot:
         )
         previous = run.queue.complete(start)
         if previous is not None:
+            if taken_over and not previous.intervention and self.cfg.takeover_penalty:
+                previous = previous.model_copy(update={"reward": previous.reward - self.cfg.takeover_penalty})
             self._send(previous)
         return start
 
-    def _send_pending(self, run: EpisodeRun) -> None:
+    def _send_pending(self, run: EpisodeRun, taken_over: bool = False) -> None:
         """Before holding the robot: the last transition need not wait for the hold to end."""
         if run.queue.pending is not None and (response := self._act(run)) is not None:
-            self._start(run, response)
+            self._start(run, response, taken_over)
 
     def _decide(self, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart) -> Decision | None:
         decision = execute(self, run, mode, response, start)
@@ -328,7 +332,7 @@ class EnvSlot:
             if view.queued:
                 return "correction"
             # Under a takeover with nothing to execute, the robot holds its pose.
-            self._send_pending(run)
+            self._send_pending(run, taken_over=True)
             self.control.wait_for(lambda v, seen=view: _changed(v, seen), 0.5)
         return None
 
