@@ -1,0 +1,142 @@
+"""How well do the residual's inputs say where the object is? Readout probes beyond the training region.
+
+The edge's residual sees the VLWA's embedding (the mean of U_t), the canonical state and the reference
+chunk. On a split outside the post-training region it can only correct the base's reach if those inputs
+tell it where the current subtask's object is. This fits readouts of that target
+(`object_targets.target_offset`: object minus tool in the head-camera frame) from the embedding plus
+the state's first 16 canonical values (the right arm's ee pose), on every 3rd step of recorded episodes:
+
+- ridge fitted on `--fit` episodes (the post-training region), scored on `--probe` episodes;
+- ridge and an MLP (the residual's widths, 256-256) fitted on the first `--probe-train` `--probe`
+  episodes and scored on the rest: what an edge could learn from data in the new region itself;
+- the same with the state alone, for reference, and with the spatial-softmax keypoints if the vision
+  encoder has them.
+
+docs/results/training_probes_v7.md: on `near` cube_in_bin, embedding + state 5.10 cm (ridge from seen), 3.44
+cm (MLP from 20 near episodes); the state alone 7.85 / 4.15 cm (along expert trajectories the tool's pose
+itself predicts much of where it is heading); targets 17 cm long on average.
+
+    .venv/bin/python -m services.sim_env.generate --source arm7 --task cube_in_bin --split seen \\
+        --episodes 30 --noise 0.3 --seed 98 --out /tmp/probe/seen
+    .venv/bin/python -m services.sim_env.generate --source arm7 --task cube_in_bin --split near \\
+        --episodes 30 --noise 0.3 --seed 99 --out /tmp/probe/near
+    .venv/bin/python benchmarks/residual_input_probe.py --checkpoint runs/objkp/stage3/policy \\
+        --fit /tmp/probe/seen --probe /tmp/probe/near
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from services.central_learner.training.object_targets import target_offset
+from shared.embodiments import get_embodiment
+from shared.recording import episode_files, read_episode
+from shared.vlwa import ActRequest, VLWAPolicy
+from shared.vlwa.observation import SpatialSoftmax
+
+F64 = NDArray[np.float64]
+STATE_DIMS = 16  # right.ee_pose (9) and the slots after it that arm7 fills: what localises the tool
+
+
+def features(policy: VLWAPolicy, directory: Path, stride: int) -> dict[str, F64]:
+    """Per usable step: embedding, keypoints (if any), state, target and episode index."""
+    captured: dict[str, Tensor] = {}
+    for m in policy.model.modules():
+        if isinstance(m, SpatialSoftmax):
+            m.register_forward_hook(lambda _m, _i, out: captured.__setitem__("kp", out.detach()))
+    rows: dict[str, list[NDArray]] = {"embedding": [], "keypoints": [], "state": [], "target": [], "episode": []}
+    for e, path in enumerate(episode_files(directory)):
+        ep = read_episode(path)
+        views = get_embodiment(ep.meta.embodiment).views
+        for t in range(0, ep.num_steps, stride):
+            target = target_offset(ep, t)
+            if target is None:
+                continue
+            request = ActRequest({v: ep.images[v][t] for v in views}, ep.language, ep.state[t], ep.meta.embodiment)
+            with torch.no_grad():
+                U, valid = policy.model.vlm(policy._views([request]))
+                rows["embedding"].append(policy._pool(U, valid)[0].numpy())
+            rows["keypoints"].append(captured["kp"].flatten().numpy() if "kp" in captured else np.zeros(0))
+            rows["state"].append(np.asarray(ep.state[t][:STATE_DIMS]))
+            rows["target"].append(target)
+            rows["episode"].append(np.array(e))
+    if not rows["target"]:
+        raise SystemExit(f"{directory}: no step with an object target")
+    return {k: np.stack(v).astype(np.float64) for k, v in rows.items()}
+
+
+def ridge(X: F64, Y: F64, lam: float) -> Callable[[F64], F64]:
+    """Standardised ridge regression (dual form, fine for wide X); returns the predictor."""
+    mu, sd = X.mean(0), X.std(0) + 1e-6
+    Z = np.c_[(X - mu) / sd, np.ones(len(X))]
+    W = Z.T @ np.linalg.solve(Z @ Z.T + lam * len(X) * np.eye(len(X)), Y)
+    return lambda X2: np.c_[(X2 - mu) / sd, np.ones(len(X2))] @ W
+
+
+def mlp(X: F64, Y: F64, steps: int, seed: int) -> Callable[[F64], F64]:
+    """A 256-256 MLP (the residual actor's widths) fitted with Adam on standardised inputs."""
+    torch.manual_seed(seed)
+    mu, sd = X.mean(0), X.std(0) + 1e-6
+    x, y = torch.tensor((X - mu) / sd, dtype=torch.float32), torch.tensor(Y, dtype=torch.float32)
+    net = nn.Sequential(nn.Linear(X.shape[1], 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 3))
+    opt = torch.optim.Adam(net.parameters(), 1e-3, weight_decay=1e-4)
+    for _ in range(steps):
+        idx = torch.randint(0, len(x), (64,))
+        loss = (net(x[idx]) - y[idx]).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    net.eval()
+    return lambda X2: net(torch.tensor((X2 - mu) / sd, dtype=torch.float32)).detach().numpy().astype(np.float64)
+
+
+def error_cm(predict: Callable[[F64], F64], X: F64, Y: F64) -> float:
+    return float(np.linalg.norm(predict(X) - Y, axis=1).mean() * 100)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--fit", type=Path, required=True, help="episodes of the post-training region")
+    p.add_argument("--probe", type=Path, required=True, help="episodes of the region the residual works in")
+    p.add_argument("--probe-train", type=int, default=20, help="first N --probe episodes fit the in-region readouts")
+    p.add_argument("--stride", type=int, default=3)
+    p.add_argument("--lam", type=float, default=0.01, help="ridge strength (times the number of rows)")
+    p.add_argument("--mlp-steps", type=int, default=3000)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    policy = VLWAPolicy.load(a.checkpoint)
+    fit, probe = features(policy, a.fit, a.stride), features(policy, a.probe, a.stride)
+    inside = probe["episode"] < a.probe_train
+    if inside.all() or not inside.any():
+        raise SystemExit(f"--probe-train {a.probe_train} leaves no episodes on one side of the split")
+    length = np.linalg.norm(probe["target"], axis=1).mean() * 100
+    print(f"{len(fit['target'])} fit rows, {len(probe['target'])} probe rows; |target| {length:.1f} cm on average")
+    inputs = {"embedding + state": ("embedding", "state"), "state alone": ("state",)}
+    if fit["keypoints"].shape[1]:
+        inputs["keypoints + state"] = ("keypoints", "state")
+    header = ("ridge fit->fit", "ridge fit->probe", "ridge in probe", "MLP in probe")
+    print(f"{'inputs':20s} " + " ".join(f"{h:>17s}" for h in header))
+    for name, cols in inputs.items():
+        X_fit = np.concatenate([fit[c] for c in cols], axis=1)
+        X_probe = np.concatenate([probe[c] for c in cols], axis=1)
+        Y_fit, Y_probe = fit["target"], probe["target"]
+        f = ridge(X_fit, Y_fit, a.lam)
+        g = ridge(X_probe[inside], Y_probe[inside], a.lam)
+        h = mlp(X_probe[inside], Y_probe[inside], a.mlp_steps, seed=0)
+        print(
+            f"{name:20s} {error_cm(f, X_fit, Y_fit):14.2f} cm {error_cm(f, X_probe, Y_probe):14.2f} cm "
+            f"{error_cm(g, X_probe[~inside], Y_probe[~inside]):14.2f} cm "
+            f"{error_cm(h, X_probe[~inside], Y_probe[~inside]):14.2f} cm"
+        )
+
+
+if __name__ == "__main__":
+    main()
