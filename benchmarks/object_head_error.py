@@ -17,11 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from object_steps import target_steps
 
-from services.central_learner.training.object_targets import target_offset
-from shared.embodiments import get_embodiment
-from shared.recording import episode_files, read_episode
-from shared.vlwa import ActRequest, VLWAPolicy
+from shared.vlwa import VLWAPolicy
 
 
 def main() -> None:
@@ -37,19 +35,11 @@ def main() -> None:
         raise SystemExit(f"{a.checkpoint}: this policy has no object-offset head (lambda_object = 0)")
     for d in a.dirs:
         errors, lengths = [], []
-        for path in episode_files(d):
-            ep = read_episode(path)
-            views = get_embodiment(ep.meta.embodiment).views
-            for t in range(0, ep.num_steps, a.stride):
-                target = target_offset(ep, t)
-                if target is None:
-                    continue
-                request = ActRequest({v: ep.images[v][t] for v in views}, ep.language, ep.state[t], ep.meta.embodiment)
-                with torch.no_grad():
-                    U, valid = policy.model.vlm(policy._views([request]))
-                    predicted = head(U, valid)[0].numpy()
-                errors.append(float(np.linalg.norm(predicted - target)))
-                lengths.append(float(np.linalg.norm(target)))
+        for _, _, _, target, U, valid in target_steps(policy, d, a.stride):
+            with torch.no_grad():
+                predicted = head(U, valid)[0].numpy()
+            errors.append(float(np.linalg.norm(predicted - target)))
+            lengths.append(float(np.linalg.norm(target)))
         if not errors:
             print(f"{d}: no step with an object target")
             continue

@@ -33,12 +33,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from object_steps import target_steps
 from torch import Tensor, nn
 
-from services.central_learner.training.object_targets import target_offset
-from shared.embodiments import get_embodiment
-from shared.recording import episode_files, read_episode
-from shared.vlwa import ActRequest, VLWAPolicy
+from shared.vlwa import VLWAPolicy
 from shared.vlwa.observation import SpatialSoftmax
 
 F64 = NDArray[np.float64]
@@ -52,21 +50,12 @@ def features(policy: VLWAPolicy, directory: Path, stride: int) -> dict[str, F64]
         if isinstance(m, SpatialSoftmax):
             m.register_forward_hook(lambda _m, _i, out: captured.__setitem__("kp", out.detach()))
     rows: dict[str, list[NDArray]] = {"embedding": [], "keypoints": [], "state": [], "target": [], "episode": []}
-    for e, path in enumerate(episode_files(directory)):
-        ep = read_episode(path)
-        views = get_embodiment(ep.meta.embodiment).views
-        for t in range(0, ep.num_steps, stride):
-            target = target_offset(ep, t)
-            if target is None:
-                continue
-            request = ActRequest({v: ep.images[v][t] for v in views}, ep.language, ep.state[t], ep.meta.embodiment)
-            with torch.no_grad():
-                U, valid = policy.model.vlm(policy._views([request]))
-                rows["embedding"].append(policy._pool(U, valid)[0].numpy())
-            rows["keypoints"].append(captured["kp"].flatten().numpy() if "kp" in captured else np.zeros(0))
-            rows["state"].append(np.asarray(ep.state[t][:STATE_DIMS]))
-            rows["target"].append(target)
-            rows["episode"].append(np.array(e))
+    for e, ep, t, target, U, valid in target_steps(policy, directory, stride):
+        rows["embedding"].append(policy._pool(U, valid)[0].numpy())
+        rows["keypoints"].append(captured["kp"].flatten().numpy() if "kp" in captured else np.zeros(0))
+        rows["state"].append(np.asarray(ep.state[t][:STATE_DIMS]))
+        rows["target"].append(target)
+        rows["episode"].append(np.array(e))
     if not rows["target"]:
         raise SystemExit(f"{directory}: no step with an object target")
     return {k: np.stack(v).astype(np.float64) for k, v in rows.items()}
