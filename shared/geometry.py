@@ -197,7 +197,10 @@ def unwrap_axis_angle(rotvecs: ArrayLike) -> F64:
     for i in range(1, len(r)):
         prev, cur = r[i - 1], r[i]
         theta = np.linalg.norm(cur)
-        if theta < _SMALL_ANGLE:
+        small = theta < _SMALL_ANGLE
+        if small:
+            # A near-identity rotation's axis is noise: its 2*pi shells are taken along the predecessor's
+            # axis (off by at most theta), but the vector itself (k = 0) is kept exactly.
             prev_norm = np.linalg.norm(prev)
             if prev_norm < _SMALL_ANGLE:
                 continue
@@ -205,7 +208,7 @@ def unwrap_axis_angle(rotvecs: ArrayLike) -> F64:
         else:
             u = cur / theta
         k0 = np.round((u @ prev - theta) / (2 * np.pi))
-        cands = [u * (theta + 2 * np.pi * k) for k in (k0 - 1, k0, k0 + 1)]
+        cands = [cur if small and k == 0 else u * (theta + 2 * np.pi * k) for k in (k0 - 1, k0, k0 + 1)]
         r[i] = min(cands, key=lambda c: float(np.linalg.norm(c - prev)))
     return r
 

@@ -153,6 +153,16 @@ def test_fixed_camera_makes_camera_term_identity(case: tuple[np.ndarray, ...]) -
     np.testing.assert_allclose(g.pose6_to_matrix(rel), direct, atol=1e-8)
 
 
+def test_a_near_identity_target_keeps_its_own_axis() -> None:
+    # Found by hypothesis in CI: a 2.4e-7 rad turn about x after a 120 degree turn about (1, 1, 1) came
+    # back about (1, 1, 1), 1.4e-7 off, when the unwrap borrowed its predecessor's axis for k = 0.
+    turn = g.make_pose(Rotation.from_rotvec(np.full(3, 2 * np.pi / 3 / np.sqrt(3))).as_matrix(), np.zeros(3))
+    tiny = g.make_pose(Rotation.from_rotvec([-2.384185791999966e-07, 0, 0]).as_matrix(), np.zeros(3))
+    targets = np.stack([turn, tiny])
+    rel = g.to_chunk_relative(np.eye(4), targets, np.eye(4), np.stack([np.eye(4)] * 2))
+    np.testing.assert_allclose(g.pose6_to_matrix(rel), targets, atol=1e-12)
+
+
 @given(chunk_case())
 def test_targets_share_the_conditioning_reference(case: tuple[np.ndarray, ...]) -> None:
     ee_state_cam, ee_targets_cam, cam_t, cam_targets = case
