@@ -46,9 +46,11 @@ STATE_DIMS = 16  # right.ee_pose (9) and the slots after it that arm7 fills: wha
 def features(policy: VLWAPolicy, directory: Path, stride: int) -> dict[str, F64]:
     """Per usable step: embedding, keypoints (if any), state, target and episode index."""
     captured: dict[str, Tensor] = {}
-    for m in policy.model.modules():
-        if isinstance(m, SpatialSoftmax):
-            m.register_forward_hook(lambda _m, _i, out: captured.__setitem__("kp", out.detach()))
+    hooks = [
+        m.register_forward_hook(lambda _m, _i, out: captured.__setitem__("kp", out.detach()))
+        for m in policy.model.modules()
+        if isinstance(m, SpatialSoftmax)
+    ]
     rows: dict[str, list[NDArray]] = {"embedding": [], "keypoints": [], "state": [], "target": [], "episode": []}
     for e, ep, t, target, U, valid in target_steps(policy, directory, stride):
         rows["embedding"].append(policy._pool(U, valid)[0].numpy())
@@ -56,6 +58,8 @@ def features(policy: VLWAPolicy, directory: Path, stride: int) -> dict[str, F64]
         rows["state"].append(np.asarray(ep.state[t][:STATE_DIMS]))
         rows["target"].append(target)
         rows["episode"].append(np.array(e))
+    for hook in hooks:
+        hook.remove()
     if not rows["target"]:
         raise SystemExit(f"{directory}: no step with an object target")
     return {k: np.stack(v).astype(np.float64) for k, v in rows.items()}
