@@ -11,6 +11,12 @@ a tqdm bar, and a checkpoint every `checkpoint_every` steps and at the end. A ch
 Batches are drawn from the numpy generator and noise from the torch generator handed to `step_fn`, both
 saved, so a run stopped and resumed from a checkpoint ends in exactly the weights of a run that never
 stopped (tested). Running a finished loop again does nothing.
+
+With `OptimConfig.ema` > 0 the loop also keeps an exponential moving average of every module's
+parameters (torch's `AveragedModel`, saved as ``ema.<name>.<key>``) and, when the run ends, leaves the
+averaged parameters in the modules: flow-matching policies trained on small data swing from one
+checkpoint to the next, and the average is the usual remedy (Diffusion Policy evaluates its EMA weights).
+The decay warms up as min(ema, (1 + n) / (10 + n)) so the first, random weights fade quickly.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
+from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
 from services.central_learner.training.recipe import OptimConfig
@@ -43,6 +50,18 @@ def lr_at(step: int, cfg: OptimConfig) -> float:
     span = max(1, cfg.steps - cfg.warmup)
     progress = min(1.0, (step - cfg.warmup) / span)
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def ema_update(decay: float) -> Callable[[list[Tensor], list[Tensor], Tensor | int], None]:
+    """`AveragedModel`'s multi_avg_fn for an exponential moving average whose decay warms up."""
+
+    def update(averaged: list[Tensor], current: list[Tensor], num_averaged: Tensor | int) -> None:
+        n = float(num_averaged)
+        weight = 1.0 - min(decay, (1.0 + n) / (10.0 + n))
+        for a, c in zip(averaged, current, strict=True):
+            a.lerp_(c, weight)
+
+    return update
 
 
 @dataclass
@@ -71,6 +90,14 @@ class TrainLoop:
         self.step = 0
         self._wall = 0.0
         self._cpu = 0.0
+        self.averages = (
+            {
+                name: AveragedModel(module, multi_avg_fn=ema_update(self.cfg.ema), use_buffers=False)
+                for name, module in self.modules.items()
+            }
+            if self.cfg.ema
+            else {}
+        )
 
     # ----- checkpoints --------------------------------------------------------------------------
 
@@ -79,6 +106,9 @@ class TrainLoop:
         for name, module in self.modules.items():
             for key, value in module.state_dict().items():
                 tensors[f"module.{name}.{key}"] = value.detach().contiguous()
+        for name, averaged in self.averages.items():
+            for key, value in averaged.state_dict().items():
+                tensors[f"ema.{name}.{key}"] = value.detach().contiguous()
         opt = self.optimizer.state_dict()
         for index, entry in opt["state"].items():
             for key, value in entry.items():
@@ -117,6 +147,9 @@ class TrainLoop:
         for name, module in self.modules.items():
             prefix = f"module.{name}."
             module.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+        for name, averaged in self.averages.items():
+            prefix = f"ema.{name}."
+            averaged.load_state_dict({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
         state: dict[int, dict[str, Tensor]] = {}
         for key, value in tensors.items():
             if key.startswith("optim."):
@@ -150,6 +183,8 @@ class TrainLoop:
                 loss.backward()
                 grad = float(torch.nn.utils.clip_grad_norm_(self.params, self.cfg.grad_clip))
                 self.optimizer.step()
+                for name, averaged in self.averages.items():
+                    averaged.update_parameters(self.modules[name])
                 self.step += 1
                 value = float(loss.detach())
                 self.history.append({"step": self.step, "loss": value, "lr": lr, "grad_norm": grad, **terms})
@@ -168,7 +203,17 @@ class TrainLoop:
                 module.eval()
         if self.cfg.steps == 0:
             self.save()
+        self._use_averages()
         return LoopResult(self.history, self._wall, self._cpu, resumed)
+
+    def _use_averages(self) -> None:
+        """Put the moving average into the modules (the checkpoint keeps the raw weights to resume from)."""
+        with torch.no_grad():
+            for name, averaged in self.averages.items():
+                if int(averaged.n_averaged) == 0:
+                    continue
+                for raw, mean in zip(self.modules[name].parameters(), averaged.module.parameters(), strict=True):
+                    raw.copy_(mean)
 
 
 def summary(history: list[dict[str, Any]], last: int = 50) -> dict[str, float]:

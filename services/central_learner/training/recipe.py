@@ -79,6 +79,12 @@ class OptimConfig(_Frozen):
     min_lr_ratio: float = Field(0.1, ge=0, le=1, description="the cosine ends at lr * this")
     grad_clip: float = Field(1.0, gt=0)
     checkpoint_every: int = Field(200, ge=1, description="steps between resumable checkpoints")
+    ema: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="decay of an exponential moving average of the weights, which the loop returns (0: off)",
+    )
 
 
 class Stage1Recipe(_Frozen):
