@@ -18,6 +18,12 @@ was measured with; a rerun with other ones stops with an error) is not trained a
 every finished variant under `--out`: a rerun resumes, and variants can run as separate processes
 (``--variants no_wm`` beside ``--variants full``; ``standard_wm`` and ``no_explicit`` need the full
 model's stage 1 first) with the last one to finish writing the whole table.
+
+``--seeds 0 1 2`` trains every variant once per training seed (stage 1 included: its seed is part of the
+variant's spread); the recipe's own seed lives in ``<out>/<variant>``, any other in
+``<out>/<variant>/seed<S>``. The table then gives each variant's mean and standard deviation over its
+finished seeds: on the medium recipe the training seed alone moves seen PnP-Easy by 45 points, so one
+seed per variant cannot rank the variants.
 """
 
 from __future__ import annotations
@@ -76,6 +82,30 @@ def share_stage1(variant: str, full_dir: Path, run_dir: Path) -> None:
             dst.symlink_to(os.path.relpath(src, stage1))
 
 
+def row_dir(out: Path, variant: str, seed: int, recipe_seed: int) -> Path:
+    return out / variant if seed == recipe_seed else out / variant / f"seed{seed}"
+
+
+def finished_rows(out: Path, variant: str) -> list[dict[str, Any]]:
+    """Every finished row of one variant (one per training seed), the recipe's own seed first."""
+    dirs = [out / variant, *sorted((out / variant).glob("seed*"))]
+    return [json.loads((d / ROW_FILE).read_text()) for d in dirs if (d / ROW_FILE).is_file()]
+
+
+def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean, sample standard deviation (0 for one seed) and per-seed scores of one variant's rows."""
+    import numpy as np
+
+    columns = [c for c in rows[0]["scores"] if all(c in r["scores"] for r in rows)]
+    values = {c: np.array([r["scores"][c] for r in rows], dtype=float) for c in columns}
+    return {
+        "mean": {c: float(v.mean()) for c, v in values.items()},
+        "sd": {c: float(v.std(ddof=1)) if len(v) > 1 else 0.0 for c, v in values.items()},
+        "seeds": [int(r["recipe"]["seed"]) for r in rows],
+        "per_seed": {str(r["recipe"]["seed"]): r["scores"] for r in rows},
+    }
+
+
 def check_same_setup(row_file: Path, setup: dict[str, Any]) -> None:
     """A finished row is reused only for the recipe and evaluation it was measured with."""
     stored = json.loads(row_file.read_text())
@@ -87,16 +117,20 @@ def check_same_setup(row_file: Path, setup: dict[str, Any]) -> None:
         )
 
 
-def markdown_table(rows: dict[str, dict[str, float]]) -> str:
+def markdown_table(rows: dict[str, dict[str, Any]]) -> str:
+    """rows: variant -> `aggregate`. With more than one seed anywhere, cells read mean +- sd."""
     from services.central_learner.evaluation.figures import SEEN_COLUMNS, UNSEEN_COLUMNS
 
-    cols = [c for c in (*SEEN_COLUMNS, *UNSEEN_COLUMNS) if any(c in r for r in rows.values())]
-    head = "| variant | " + " | ".join(c.replace("/", " ") for c in cols) + " |"
-    sep = "|---|" + "---|" * len(cols)
+    cols = [c for c in (*SEEN_COLUMNS, *UNSEEN_COLUMNS) if any(c in r["mean"] for r in rows.values())]
+    spread = any(len(r["seeds"]) > 1 for r in rows.values())
+    head = "| variant | " + ("seeds | " if spread else "") + " | ".join(c.replace("/", " ") for c in cols) + " |"
+    sep = "|---|" + "---|" * (len(cols) + spread)
     lines = [head, sep]
-    for variant, figures in rows.items():
-        cells = [f"{figures[c]:.1f}" if c in figures else "" for c in cols]
-        lines.append(f"| {DESCRIPTIONS.get(variant, variant)} | " + " | ".join(cells) + " |")
+    for variant, row in rows.items():
+        mean, sd = row["mean"], row["sd"]
+        cells = ["" if c not in mean else f"{mean[c]:.1f} +- {sd[c]:.1f}" if spread else f"{mean[c]:.1f}" for c in cols]
+        seeds = [", ".join(map(str, row["seeds"]))] if spread else []
+        lines.append(f"| {DESCRIPTIONS.get(variant, variant)} | " + " | ".join([*seeds, *cells]) + " |")
     return "\n".join(lines)
 
 
@@ -109,6 +143,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--trials", type=int, default=None, help="trials per task and split (default: the recipe's)")
     p.add_argument("--splits", nargs="+", default=None, help="default: the recipe's evaluation splits")
     p.add_argument("--tasks", nargs="+", default=None, help="default: every arm7 task")
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="training seeds (default: the recipe's)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
@@ -131,24 +166,25 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     base = load_recipe(a.config, a.overrides)
     out = a.out or base.run_dir.with_name(f"{base.run_dir.name}-ablation")
     ev = base.evaluation
-    rows: dict[str, dict[str, float]] = {}
-    timings: dict[str, dict[str, float]] = {}
+    rows: dict[str, dict[str, Any]] = {}
+    timings: dict[str, list[dict[str, float]]] = {}
     evaluation = {
         "splits": list(a.splits or ev.splits),
         "trials": a.trials or ev.trials,
         "tasks": list(a.tasks) if a.tasks else None,
         "chunk_steps": ev.chunk_steps,
     }
-    for variant in a.variants:
-        recipe = variant_recipe(base, variant)
-        run_dir = out / variant
+    runs = [(v, seed) for v in a.variants for seed in (a.seeds or [base.seed])]
+    for variant, seed in runs:
+        recipe = variant_recipe(base.model_copy(update={"seed": seed}), variant)
+        run_dir = row_dir(out, variant, seed, base.seed)
         setup = {"recipe": recipe.model_dump(mode="json"), "evaluation": evaluation}
         if (run_dir / ROW_FILE).is_file():
             check_same_setup(run_dir / ROW_FILE, setup)
-            print(f"{variant}: finished earlier ({run_dir / ROW_FILE})", flush=True)
+            print(f"{variant} seed {seed}: finished earlier ({run_dir / ROW_FILE})", flush=True)
             continue
         run_dir.mkdir(parents=True, exist_ok=True)
-        share_stage1(variant, out / "full", run_dir)
+        share_stage1(variant, row_dir(out, "full", seed, base.seed), run_dir)
         wall0, cpu0 = time.perf_counter(), time.process_time()
         for stage in stages_of(recipe, "all"):
             if stage == "stage1" and (run_dir / "stage1" / "manifest.json").is_file():
@@ -169,16 +205,26 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         seconds = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
         row = {"scores": rep["headline"], "seconds": seconds, **setup}
         (run_dir / ROW_FILE).write_text(json.dumps(row, indent=1))
-        print(json.dumps({variant: rep["headline"]}, indent=1), flush=True)
+        print(json.dumps({f"{variant} seed {seed}": rep["headline"]}, indent=1), flush=True)
     for variant in VARIANTS:
-        if (out / variant / ROW_FILE).is_file():
-            row = json.loads((out / variant / ROW_FILE).read_text())
-            rows[variant], timings[variant] = row["scores"], row["seconds"]
-    table = {"recipe": base.name, "variants": {v: DESCRIPTIONS[v] for v in rows}, "scores": rows, "seconds": timings}
+        if finished := finished_rows(out, variant):
+            rows[variant], timings[variant] = aggregate(finished), [r["seconds"] for r in finished]
+    table = {
+        "recipe": base.name,
+        "variants": {v: DESCRIPTIONS[v] for v in rows},
+        "scores": {v: r["mean"] for v, r in rows.items()},
+        "sd": {v: r["sd"] for v, r in rows.items()},
+        "seeds": {v: r["per_seed"] for v, r in rows.items()},
+        "seconds": timings,
+    }
     (out / "ablation.json").write_text(json.dumps(table, indent=1))
     (out / "ablation.md").write_text(markdown_table(rows) + "\n")
+    names = {v: f"{DESCRIPTIONS[v]} (n={len(r['seeds'])})" for v, r in rows.items()}
     plot_main_results(
-        {DESCRIPTIONS[v]: r for v, r in rows.items()}, out / "ablation.png", f"{base.name}: ablations (same budget)"
+        {names[v]: r["mean"] for v, r in rows.items()},
+        out / "ablation.png",
+        f"{base.name}: ablations (same budget; mean and sd over training seeds)",
+        errors={names[v]: r["sd"] for v, r in rows.items()},
     )
     print(markdown_table(rows))
     return table

@@ -87,6 +87,15 @@ def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
     # A finished row is not reused for another evaluation (or recipe): the rerun stops, naming what changed.
     with pytest.raises(SystemExit, match="another evaluation"):
         ablations.main([*args[:4], "--trials", "2", *args[6:]])
+    # A second training seed: its own directory, and the table gives the mean and spread over both.
+    table = ablations.main([*args, "--variants", "no_wm", "--seeds", "0", "1"])
+    assert VLWAPolicy.load(tmp_path / "abl" / "no_wm" / "seed1" / "stage3" / "policy").config.wm is None
+    per_seed = table["seeds"]["no_wm"]
+    assert set(per_seed) == {"0", "1"} and len(table["seconds"]["no_wm"]) == 2
+    mean = np.mean([per_seed[s]["seen/AVG"] for s in ("0", "1")])
+    assert table["scores"]["no_wm"]["seen/AVG"] == pytest.approx(mean)
+    assert table["sd"]["no_wm"]["seen/AVG"] >= 0 and table["sd"]["full"]["seen/AVG"] == 0
+    assert "+-" in (tmp_path / "abl" / "ablation.md").read_text()
 
 
 def test_data_command_generates_only_what_is_missing(tmp_path: Path) -> None:

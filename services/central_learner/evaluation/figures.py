@@ -15,8 +15,14 @@ SEEN_COLUMNS = (*(f"seen/{CATEGORY_NAMES[c]}" for c in CATEGORY_ORDER), "seen/AV
 UNSEEN_COLUMNS = (*(f"unseen/{SPLIT_NAMES[s]}" for s in UNSEEN_SPLITS), "unseen/AVG")
 
 
-def plot_main_results(figures: Mapping[str, Mapping[str, float]], path: Path, title: str) -> Path:
-    """figures: model name -> `scoring.headline` dict. Columns a model lacks are left empty."""
+def plot_main_results(
+    figures: Mapping[str, Mapping[str, float]],
+    path: Path,
+    title: str,
+    errors: Mapping[str, Mapping[str, float]] | None = None,
+) -> Path:
+    """figures: model name -> `scoring.headline` dict. Columns a model lacks are left empty. errors: model
+    name -> column -> half-length of an error bar (for example the standard deviation over seeds)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +44,11 @@ def plot_main_results(figures: Mapping[str, Mapping[str, float]], path: Path, ti
         x = np.arange(len(cols))
         for m, model in enumerate(models):
             values = [figures[model].get(c, np.nan) for c in cols]
-            bars = ax.bar(x + (m - (len(models) - 1) / 2) * width, values, width, label=model, color=colours(m))
+            err = [errors[model].get(c, 0.0) for c in cols] if errors and model in errors else None
+            bars = ax.bar(
+                x + (m - (len(models) - 1) / 2) * width, values, width, yerr=err, capsize=2, label=model,
+                color=colours(m),
+            )  # fmt: skip
             for bar, v in zip(bars, values, strict=True):
                 if np.isfinite(v):
                     ax.text(bar.get_x() + bar.get_width() / 2, v + 1, f"{v:.1f}", ha="center", fontsize=7)
