@@ -75,7 +75,8 @@ def stage_times(policy: VLWAPolicy, reqs: list[ActRequest], repeats: int) -> dic
         state, state_mask = policy._states([r.embodiment for r in reqs], [r.state for r in reqs])
         U, U_valid = m.vlm(obs)
         D, D_valid = policy._wm_features(obs)
-        ctx = m.expert.context(U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid)
+        offset = m.object_token(U, U_valid)
+        ctx = m.expert.context(U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid, offset=offset)
         noise = torch.randn(len(reqs), policy.config.expert.horizon, 130)
         stages = {
             "inputs (composite, tokens, state)": lambda: (
@@ -84,8 +85,8 @@ def stage_times(policy: VLWAPolicy, reqs: list[ActRequest], repeats: int) -> dic
             ),
             "VLM -> U_t": lambda: m.vlm(obs),
             "LAC-WM features -> D_t": lambda: policy._wm_features(obs),
-            "expert context K/V": lambda: m.expert.context(
-                U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid
+            "expert context K/V (with the object token's head)": lambda: m.expert.context(
+                U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid, offset=m.object_token(U, U_valid)
             ),
             f"expert {policy.config.expert.flow_steps} Euler steps": lambda: m.expert.sample(ctx, noise),
         }

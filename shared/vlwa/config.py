@@ -227,6 +227,9 @@ class ExpertConfig:
     model): "uniform" scored 0 on both (20 seen trials each), its predicted ee path on a training sample
     8 cm off at the chunk's first step and 22 cm at its fourth; "noise_heavy" scored 17.5 and 47.5, and
     was 2 cm and 0.3 cm off there."""
+    object_token: bool = False
+    """One more context token: the object-offset head's prediction (detached), so the expert reads the
+    localisation the head is trained for instead of recovering it from U_t. Needs lambda_object > 0."""
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
@@ -262,6 +265,8 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         if self.lambda_object < 0:
             raise ValueError(f"policy: lambda_object must be >= 0, got {self.lambda_object}")
+        if self.expert.object_token and self.lambda_object == 0:
+            raise ValueError("policy: expert.object_token reads the object-offset head, which needs lambda_object > 0")
         if self.fast.horizon != self.expert.horizon:
             raise ValueError(f"policy: fast.horizon {self.fast.horizon} != expert.horizon {self.expert.horizon}")
         if self.vlm.fast.vocab_size < self.fast.vocab_size:

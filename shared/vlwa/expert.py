@@ -1,11 +1,13 @@
 """Flow-matching action expert (paper Eq. action_expert): v = F(X_tau, tau, s_t, C_t).
 
 Tokens: one per chunk step, W_x x_tau_i + q_i (learnable action query of step i) + time embedding.
-Context: C_t = [U_t W_u ; D_t W_d ; state token], each with a source embedding; the proprio state
-(normalised canonical vector and its mask, which also tells the expert the embodiment) is one more
-context token. Every block's attention reads the keys and values of the context in front of the
-action tokens' own. The context does not depend on x_tau or tau, so `context` computes its keys and
-values once and `sample` reuses them for every Euler step: a step costs the H action tokens only.
+Context: C_t = [U_t W_u ; D_t W_d ; state token (; object token)]. The proprio state (normalised
+canonical vector and its mask, which also tells the expert the embodiment) is one context token, and
+with `object_token` the object-offset head's prediction another; the first three parts carry a source
+embedding, the object token its own input layer. Every block's attention reads the keys and values
+of the context in front of the action tokens' own. The context does not depend on x_tau or tau, so
+`context` computes its keys and values once and `sample` reuses them for every Euler step: a step
+costs the H action tokens only.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class ActionExpert(nn.Module):
         self.d_proj = nn.Linear(wm_dim, d) if wm_dim is not None else None
         self.source_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # U_t, D_t, state
         self.state_in = nn.Linear(2 * CANONICAL_DIM, d)
+        self.object_in = nn.Linear(3, d) if config.object_token else None
         self.action_in = nn.Linear(config.action_dim, d)
         self.queries = nn.Parameter(sincos_1d(config.horizon, d))  # which step of the chunk
         self.time = TimeEmbedding(d)
@@ -56,10 +59,12 @@ class ActionExpert(nn.Module):
         state_mask: Tensor,
         D: Tensor | None = None,
         D_valid: Tensor | None = None,
+        offset: Tensor | None = None,
     ) -> ExpertContext:
-        """Keys/values of C_t = [U_t ; D_t ; state] for every block (computed once per chunk).
+        """Keys/values of C_t = [U_t ; D_t ; state (; object)] for every block (computed once per chunk).
 
-        U (B, L_V, d_V) and D (B, L_W, d_W) with their validity; state (B, 130) normalised, its mask.
+        U (B, L_V, d_V) and D (B, L_W, d_W) with their validity; state (B, 130) normalised, its mask;
+        offset (B, 3) the object-offset head's prediction in units of `OFFSET_SCALE` (object_token only).
         """
         parts = [self.u_proj(U) + self.source_emb[0]]
         valid = [U_valid]
@@ -70,6 +75,11 @@ class ActionExpert(nn.Module):
             valid.append(D_valid)
         parts.append((self.state_in(torch.cat([state * state_mask, state_mask], -1)) + self.source_emb[2])[:, None])
         valid.append(torch.ones_like(U_valid[:, :1]))
+        if self.object_in is not None:
+            if offset is None:
+                raise ValueError("expert: this expert was built with an object token; the head's offset is required")
+            parts.append(self.object_in(offset)[:, None])  # its own input layer tells it apart: no source embedding
+            valid.append(torch.ones_like(U_valid[:, :1]))
         ctx, ctx_valid = compact(torch.cat(parts, 1), torch.cat(valid, 1))
         B, H = ctx.shape[0], self.config.horizon
         mask = torch.cat([key_mask(ctx_valid).expand(B, 1, H, -1), ctx_valid.new_ones(B, 1, H, H)], dim=-1)

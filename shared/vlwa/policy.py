@@ -43,7 +43,7 @@ from shared.vlwa.config import PolicyConfig, from_dict, to_dict
 from shared.vlwa.expert import ActionExpert
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer
-from shared.vlwa.object_head import ObjectHead
+from shared.vlwa.object_head import OFFSET_SCALE, ObjectHead
 from shared.vlwa.observation import Observation, observation_arrays, stack_observations
 from shared.vlwa.policy_io import ActRequest, ActResult, PolicyBatch, TrainSample
 from shared.vlwa.text import PAD_ID, SEED_CORPUS, TextTokenizer
@@ -65,6 +65,13 @@ class PolicyModel(nn.Module):
         self.object_head = ObjectHead(config.vlm.dim, config.vlm.heads) if config.lambda_object > 0 else None
         if self.wm is not None:
             self.wm.requires_grad_(False)
+
+    def object_token(self, U: Tensor, U_valid: Tensor) -> Tensor | None:
+        """The expert's object-token input: the head's offset in units of OFFSET_SCALE, detached (the
+        flow-matching loss trains the expert to read it, not the head to bend it), or None without one."""
+        if not self.expert.config.object_token or self.object_head is None:
+            return None
+        return self.object_head(U, U_valid).detach() / OFFSET_SCALE
 
     def train(self, mode: bool = True) -> PolicyModel:
         super().train(mode)
@@ -192,7 +199,10 @@ class VLWAPolicy:
         state, state_mask = self._states([r.embodiment for r in requests], [r.state for r in requests])
         U, U_valid = self.model.vlm(obs)
         D, D_valid = self._wm_features(obs)
-        ctx = self.model.expert.context(U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid)
+        ctx = self.model.expert.context(
+            U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid,
+            offset=self.model.object_token(U, U_valid),
+        )  # fmt: skip
         H = self.config.expert.horizon
         noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests])
         chunks = self.model.expert.sample(ctx, noise, steps).numpy()
@@ -327,8 +337,9 @@ class VLWAPolicy:
             else:
                 D, D_valid = self._wm_features(sub.obs)
             ctx = self.model.expert.context(
-                U[rows], U_valid[rows], state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid
-            )
+                U[rows], U_valid[rows], state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid,
+                offset=self.model.object_token(U[rows], U_valid[rows]),
+            )  # fmt: skip
             fm = self.model.expert.loss(ctx, sub.action, sub.action_mask, generator)
             total = total + cfg.lambda_fm * fm
             terms["fm"] = fm.item()

@@ -237,3 +237,31 @@ def test_object_head_trains_only_on_samples_with_an_offset(random_views, random_
     assert VLWAPolicy.random_init(PolicyConfig(wm=None)).model.object_head is None
     with pytest.raises(ValueError, match="object_offset"):
         p.prepare([dataclasses.replace(samples[0], object_offset=np.zeros(2))])
+
+
+def test_object_token_feeds_the_heads_prediction_to_the_expert(random_views, random_state, rng, tmp_path) -> None:
+    config = PolicyConfig(wm=None, lambda_object=1.0)
+    config = dataclasses.replace(config, expert=dataclasses.replace(config.expert, object_token=True))
+    p = VLWAPolicy.random_init(config)
+    samples = _train_samples(p, rng, random_views, random_state)
+    samples[0] = dataclasses.replace(samples[0], object_offset=np.array([0.1, -0.05, 0.2], np.float32))
+    total, terms = p.loss(p.prepare(samples), generator=_gen())
+    assert {"fm", "object"} <= set(terms)
+    total.backward()
+    assert p.model.expert.object_in is not None and p.model.expert.object_in.weight.grad is not None
+    # The token is detached: with the object term off, flow matching alone leaves the head untouched.
+    p.model.zero_grad()
+    p.loss(p.prepare(samples[1:]), generator=_gen())[0].backward()
+    assert all(q.grad is None or not q.grad.any() for q in p.model.object_head.parameters())
+    # The chunk reads the head: other head weights, another chunk; save/load keeps it exactly.
+    emb = get_embodiment("arm7")
+    views, state = random_views(rng, emb.views), random_state(rng, "arm7")
+    before = p.act(views, INSTRUCTION, state, "arm7", generator=_gen()).canonical
+    p.save(tmp_path / "p")
+    loaded = VLWAPolicy.load(tmp_path / "p")
+    assert np.array_equal(loaded.act(views, INSTRUCTION, state, "arm7", generator=_gen()).canonical, before)
+    with torch.no_grad():
+        p.model.object_head.mlp[-1].bias.add_(1.0)
+    assert not np.allclose(p.act(views, INSTRUCTION, state, "arm7", generator=_gen()).canonical, before)
+    with pytest.raises(ValueError, match="object_token"):
+        PolicyConfig(wm=None, expert=config.expert)
