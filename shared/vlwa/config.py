@@ -229,7 +229,9 @@ class ExpertConfig:
     was 2 cm and 0.3 cm off there."""
     object_token: bool = False
     """One more context token: the object-offset head's prediction (detached), so the expert reads the
-    localisation the head is trained for instead of recovering it from U_t. Needs lambda_object > 0."""
+    localisation the head is trained for instead of recovering it from U_t. Needs lambda_object > 0.
+    Measured on stage 3 alone (docs/results/training_probes_v8.md): seen PnP-Easy 51.25 / 17.5 for training
+    seeds 1 / 2 against 13.75 / 37.5 without it: no consistent effect beside the seed's."""
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
