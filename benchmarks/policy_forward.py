@@ -85,7 +85,7 @@ def stage_times(policy: VLWAPolicy, reqs: list[ActRequest], repeats: int) -> dic
             ),
             "VLM -> U_t": lambda: m.vlm(obs),
             "LAC-WM features -> D_t": lambda: policy._wm_features(obs),
-            "expert context K/V (with the object token's head)": lambda: m.expert.context(
+            "expert context K/V (and the object head, with object_token)": lambda: m.expert.context(
                 U, U_valid, state=state, state_mask=state_mask, D=D, D_valid=D_valid, offset=m.object_token(U, U_valid)
             ),
             f"expert {policy.config.expert.flow_steps} Euler steps": lambda: m.expert.sample(ctx, noise),
