@@ -117,11 +117,16 @@ def test_make_up_runs_the_whole_loop(tmp_path: Path) -> None:
 
         adapter = _until(launcher, trained_residual, 300, "a trained residual served")
         assert adapter["trained_against"] in (1, 2)  # v2 may land first: the edge refreshes, then trains on
-        state = _until(
-            launcher, lambda: (s := httpx.get(f"{central}/api/state").json())["current"]["version"] == 2 and s, 300,
-            "v2 published",
-        )  # fmt: skip
-        assert state["outer_loop"]["rounds"] >= 1
+        # The round publishes v2 first and records itself (rounds, history) once it has finished: wait for both.
+        _until(
+            launcher,
+            lambda: (
+                (s := httpx.get(f"{central}/api/state").json())["current"]["version"] == 2
+                and s["outer_loop"]["rounds"] >= 1
+            ),
+            300,
+            "v2 published and its round recorded",
+        )
         roles = {"central_learner", "inference", "edge_actor", "sim_env"}
 
         def all_on_v2() -> list[dict[str, Any]] | None:
