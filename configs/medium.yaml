@@ -26,6 +26,9 @@
 # 2026-12-14 (docs/results/training_probes_v5.md): 100 noisier (1.0) arm7 demonstrations per task, the
 #   object-offset head and 16 keypoint tokens, stage 3 3500 steps. Stages 1-3 in ~48 CPU-minutes: seen
 #   PnP-Easy 26.25, seen average 16.8; the same stage 3 alone (model.wm=null, stage2=null) 58.75 / 36.7.
+# 2026-12-14, evening (docs/results/training_probes_v9.md): stage 3 3500 -> 6000 steps. Stage 3 alone at 6500 steps
+#   scored seen PnP-Easy 62.5 / 55.0 on training seeds 1 / 2 against 13.75 / 37.5 at 3500 (seen average 38.8 / 39.5
+#   against 10.5 / 23.5); the ablation figures of training_probes_v6-v8 are for 3500 steps.
 name: medium
 seed: 0
 run_dir: runs/medium
@@ -50,6 +53,6 @@ stage2:
   vqa_per_episode: 4
 stage3:
   data: {sources: [arm7], channel: explicit, splits: [seen], step_stride: 2}
-  optim: {steps: 3500, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 250}
+  optim: {steps: 6000, batch_size: 32, lr: 3.0e-4, warmup: 30, checkpoint_every: 250}
   vqa_per_episode: 4
 evaluation: {splits: [seen, stg], trials: 20, chunk_steps: 8, videos: 1}
