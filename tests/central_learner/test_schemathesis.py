@@ -20,6 +20,7 @@ from schemathesis.checks import negative_data_rejection, positive_data_acceptanc
 from schemathesis.generation import GenerationMode
 
 from tests.central_learner.conftest import ADMIN_TOKEN, CentralProcess
+from tests.fuzzing import call_and_validate
 
 EXCLUDED = [positive_data_acceptance, negative_data_rejection]
 
@@ -43,7 +44,7 @@ def test_no_input_gets_a_server_error(
     @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck), database=None)
     def fuzz(case: schemathesis.Case, authorised: bool) -> None:
         headers: dict[str, Any] = {"Authorization": f"Bearer {ADMIN_TOKEN}"} if authorised else {}
-        response = case.call_and_validate(headers=headers, excluded_checks=EXCLUDED)
+        response = call_and_validate(case, headers=headers, excluded=EXCLUDED)
         seen.append((case.method, case.path, authorised, response.status_code))
         if case.path.startswith("/admin") and not authorised:
             assert response.status_code == 401

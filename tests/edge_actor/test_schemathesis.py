@@ -23,6 +23,7 @@ from schemathesis.generation import GenerationMode
 from shared import keys
 from shared.schemas.transition import Transition
 from shared.transport import publish
+from tests.fuzzing import call_and_validate
 
 if TYPE_CHECKING:
     from conftest import EdgeServer
@@ -47,8 +48,8 @@ def test_no_input_gets_a_server_error(
     @settings(max_examples=250, deadline=None, suppress_health_check=list(HealthCheck), database=None)
     def fuzz(case: schemathesis.Case, authorised: bool) -> None:
         headers = edge.auth if authorised else {}
-        response = case.call_and_validate(
-            headers=headers, excluded_checks=[positive_data_acceptance, negative_data_rejection]
+        response = call_and_validate(
+            case, headers=headers, excluded=[positive_data_acceptance, negative_data_rejection]
         )
         statuses.append(response.status_code)
 

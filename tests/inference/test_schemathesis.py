@@ -18,6 +18,7 @@ from schemathesis.generation import GenerationMode
 
 from shared import codec
 from shared.inference_client import MSGPACK
+from tests.fuzzing import call_and_validate
 from tests.inference.conftest import LiveServer
 
 
@@ -48,7 +49,7 @@ def test_no_input_gets_a_server_error(server: LiveServer) -> None:
     @given(case=st.one_of(strategies))
     @settings(max_examples=200, deadline=None, suppress_health_check=list(HealthCheck), database=None)
     def fuzz(case: schemathesis.Case) -> None:
-        response = case.call_and_validate(excluded_checks=[positive_data_acceptance])
+        response = call_and_validate(case, excluded=[positive_data_acceptance])
         statuses.append(response.status_code)
 
     fuzz()
