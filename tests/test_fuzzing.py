@@ -13,6 +13,7 @@ from fastapi import FastAPI, HTTPException
 from schemathesis.core.failures import FailureGroup
 
 from shared.testing.ports import free_port
+from shared.testing.waiting import wait_until
 from tests.fuzzing import call_and_validate
 
 
@@ -29,8 +30,7 @@ def server() -> Iterator[str]:
     srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=free_port(), log_level="warning"))
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
-    while not srv.started and thread.is_alive():
-        thread.join(0.01)
+    wait_until(lambda: srv.started, 15.0, "uvicorn started")
     yield f"http://127.0.0.1:{srv.config.port}"
     srv.should_exit = True
     thread.join(10)
