@@ -12,13 +12,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import schemathesis
-from schemathesis.checks import status_code_conformance
+from schemathesis.checks import CheckContext, status_code_conformance
+from schemathesis.core.transport import Response
 
 UNPARSED = b"Invalid HTTP request received."
-"""The body of uvicorn's answer to a request it cannot parse (h11 and httptools alike)."""
+"""The body of uvicorn's answer to a request it cannot parse (seen with its httptools parser, the one installed)."""
 
 
-def status_code_conformance_of_parsed_requests(ctx: Any, response: Any, case: schemathesis.Case) -> bool | None:
+def status_code_conformance_of_parsed_requests(
+    ctx: CheckContext, response: Response, case: schemathesis.Case
+) -> bool | None:
     """`status_code_conformance`, except for the server's 400 to a request it could not parse."""
     if response.status_code == 400 and response.content == UNPARSED:
         return None
@@ -27,7 +30,7 @@ def status_code_conformance_of_parsed_requests(ctx: Any, response: Any, case: sc
 
 def call_and_validate(
     case: schemathesis.Case, *, headers: dict[str, Any] | None = None, excluded: Sequence[Any] = ()
-) -> Any:
+) -> Response:
     """`case.call_and_validate` with `status_code_conformance_of_parsed_requests` in place of the built-in."""
     return case.call_and_validate(
         headers=headers,
