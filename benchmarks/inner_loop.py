@@ -57,6 +57,20 @@ def served_config(checkpoint: Path | None) -> PolicyConfig:
     return from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
 
 
+def td3_fields(pairs: list[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` pairs -> JSON values (a number, a list, true/false), left as text where not JSON."""
+    fields: dict[str, Any] = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--td3 {pair!r}: expected FIELD=VALUE")
+        try:
+            fields[name] = json.loads(value)
+        except json.JSONDecodeError:
+            fields[name] = value
+    return fields
+
+
 def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
@@ -81,6 +95,10 @@ def parse_args() -> argparse.Namespace:
     p.add_argument(
         "--intervention-bc", type=float, default=0.0, help="TD3Config.intervention_bc (pull toward operator actions)"
     )
+    p.add_argument(
+        "--td3", action="append", default=[], metavar="FIELD=VALUE",
+        help="another TD3Config field, e.g. --td3 actor_lr=1e-4 (repeatable; the edge validates it)",
+    )  # fmt: skip
     p.add_argument("--stall-decisions", type=int, default=6, help="the simulated operator takes over after")
     p.add_argument(
         "--operator-hold", choices=("subtask", "episode"), default="subtask",
@@ -121,7 +139,9 @@ def main() -> None:
                         {"bound": args.bound, "bounds": args.bounds, "explore_std": args.explore_std,
                          "horizon": config.expert.horizon, "embedding_dim": config.vlm.dim}
                     ),
-                    "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": args.utd, "intervention_bc": args.intervention_bc}),
+                    "TANDEM_EDGE_TD3": json.dumps(
+                        {"utd_ratio": args.utd, "intervention_bc": args.intervention_bc, **td3_fields(args.td3)}
+                    ),
                     "TANDEM_EDGE_PUBLISH_EVERY": "50",
                     "TANDEM_EDGE_SEED": str(args.seed),
                 }
