@@ -35,6 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from deploy.evaluation import Evaluation, Evaluator, eval_seeds
+from services.central_learner.training.recipe import set_dotted
 from shared.schemas.transition import EpisodeSummary
 from shared.testing.rl_stack import RLStack, generate_demos
 from shared.vlwa.checkpoint import read_manifest
@@ -58,16 +59,10 @@ def served_config(checkpoint: Path | None) -> PolicyConfig:
 
 
 def td3_fields(pairs: list[str]) -> dict[str, Any]:
-    """``FIELD=VALUE`` pairs -> JSON values (a number, a list, true/false), left as text where not JSON."""
+    """``FIELD=VALUE`` pairs (values read as YAML, as the recipes' ``--set``) -> the fields they name."""
     fields: dict[str, Any] = {}
     for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or not name:
-            raise SystemExit(f"--td3 {pair!r}: expected FIELD=VALUE")
-        try:
-            fields[name] = json.loads(value)
-        except json.JSONDecodeError:
-            fields[name] = value
+        set_dotted(fields, pair)
     return fields
 
 
