@@ -100,12 +100,15 @@ def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
 
 def test_data_command_generates_only_what_is_missing(tmp_path: Path) -> None:
     recipe = tiny_recipe(tmp_path / "d", tmp_path / "run")
+    # Two jobs of one source (as medium.yaml's arm7 and arm7_noisy): each is counted under its own directory.
+    outs = [tmp_path / "d" / "clean", tmp_path / "d" / "noisy"]
     recipe["data"]["generate"] = [
-        {"source": "arm7", "tasks": ["cube_in_bin"], "episodes": 1, "out": str(tmp_path / "d"), "image_size": S}
+        {"source": "arm7", "tasks": ["cube_in_bin"], "episodes": 1, "out": str(out), "image_size": S} for out in outs
     ]
     config = write_recipe(tmp_path / "r.yaml", recipe)
-    assert train.main(["data", "--config", str(config), "--no-progress"]) == {"arm7/cube_in_bin": 1}
-    assert train.main(["data", "--config", str(config), "--no-progress"]) == {"arm7/cube_in_bin": 0}
+    keys = [f"{out}/cube_in_bin" for out in outs]
+    assert train.main(["data", "--config", str(config), "--no-progress"]) == dict.fromkeys(keys, 1)
+    assert train.main(["data", "--config", str(config), "--no-progress"]) == dict.fromkeys(keys, 0)
 
 
 def test_outer_loop_adapters(trained: Path, episodes_dir: Path, tmp_path: Path) -> None:

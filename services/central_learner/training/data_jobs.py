@@ -23,18 +23,18 @@ def missing(job: GenerateJob, task: str) -> int:
 
 
 def run_jobs(jobs: tuple[GenerateJob, ...], progress: bool = True) -> dict[str, int]:
-    """Generate every missing episode; returns "source/task" -> episodes written."""
+    """Generate every missing episode; returns "out/task" -> episodes written (two jobs may share a source)."""
     from services.sim_env.generate import GenerateConfig, generate
 
     written = {}
     for job in jobs:
         for task in job.tasks:
             if missing(job, task) == 0:
-                written[f"{job.source}/{task}"] = 0
+                written[f"{job.out}/{task}"] = 0
                 continue
             config = GenerateConfig(
                 source=job.source, task=task, episodes=job.episodes, out=Path(job.out), split=job.split,
                 seed=job.seed, noise=job.noise, image_size=job.image_size, show_progress=progress,
             )  # fmt: skip
-            written[f"{job.source}/{task}"] = len(generate(config))
+            written[f"{job.out}/{task}"] = len(generate(config))
     return written
