@@ -10,8 +10,10 @@ Exploration comes from the VLWA's own sampling noise, the optional explore-mode 
 (`ResidualConfig.explore_std`), the demonstrations and the operator's interventions.
 
 The lines follow the paper's description and TD3 (Fujimoto et al. 2018): twin critics with LayerNorm
-(as RLPD uses for high update-to-data ratios), target policy smoothing, delayed actor updates. Two
-details of this setting:
+(as RLPD uses for high update-to-data ratios), target policy smoothing, delayed actor updates. RLPD's
+ensemble is a switch (`critic_members` 10, `critic_subset` 2, `actor_q` "mean"): the target is the
+minimum over a random pair of members, less pessimistic than the minimum over all ten and less
+over-optimistic than one pair as the online buffer grows. Two details of this setting:
 
 - Only the first K steps of a chunk execute, so every action that enters a critic is first mapped
   through `executed_projector` (what of the knots those K steps express); the critic never scores
@@ -32,12 +34,12 @@ details of this setting:
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
 from shared.residual import ResidualActor, ResidualConfig, executed_projector
@@ -71,6 +73,13 @@ class TD3Config(BaseModel):
         "operator's, on gated intervention rows (0: pure TD3)",
     )
     critic_hidden: tuple[int, ...] = Field((256, 256), description="critic hidden widths")
+    critic_members: int = Field(2, ge=2, le=32, description="critics in the ensemble (TD3: 2; RLPD: 10)")
+    critic_subset: int = Field(
+        2, ge=1, description="the target is the minimum over this many members drawn at random per update (RLPD: 2)"
+    )
+    actor_q: Literal["first", "mean"] = Field(
+        "first", description="the Q the actor maximises: the first member's (TD3) or the ensemble mean (RLPD)"
+    )
     warmup_updates: int = Field(
         300, ge=0, description="critic-only updates at start and after every VLWA refresh, before the actor moves"
     )
@@ -78,11 +87,17 @@ class TD3Config(BaseModel):
     grad_clip: float = Field(10.0, gt=0.0, description="gradient norm clip")
     reward_scale: float = Field(1.0, gt=0.0, description="rewards are multiplied by this")
 
+    @model_validator(mode="after")
+    def _subset_fits(self) -> TD3Config:
+        if self.critic_subset > self.critic_members:
+            raise ValueError(f"critic_subset ({self.critic_subset}) exceeds critic_members ({self.critic_members})")
+        return self
+
 
 class Critic(nn.Module):
-    """Twin Q(observation, executed low-dim action in bounds) with LayerNorm hidden layers."""
+    """An ensemble of Q(observation, executed low-dim action in bounds), LayerNorm hidden layers (RLPD)."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], members: int = 2) -> None:
         super().__init__()
 
         def mlp() -> nn.Sequential:
@@ -93,11 +108,12 @@ class Critic(nn.Module):
                 width = h
             return nn.Sequential(*layers, nn.Linear(width, 1))
 
-        self.q1, self.q2 = mlp(), mlp()
+        self.members = nn.ModuleList(mlp() for _ in range(members))
 
-    def forward(self, obs: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, obs: Tensor, action: Tensor) -> Tensor:
+        """(members, B): every member's Q."""
         x = torch.cat([obs, action.flatten(1)], dim=1)
-        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+        return torch.stack([q(x).squeeze(-1) for q in self.members])
 
 
 def _soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
@@ -115,14 +131,14 @@ def to_batch(rows: dict[str, NDArray[Any]]) -> Batch:
 
 
 class TD3:
-    """The actor (a `ResidualActor`, what gets published), twin critics, their targets and optimisers."""
+    """The actor (a `ResidualActor`, what gets published), the critic ensemble, their targets and optimisers."""
 
     def __init__(self, residual: ResidualConfig, config: TD3Config, seed: int = 0) -> None:
         torch.manual_seed(seed)
         self.config = config
         self.actor = ResidualActor(residual)
         D = len(residual.dims)
-        self.critic = Critic(residual.input_dim, residual.knots * D, config.critic_hidden)
+        self.critic = Critic(residual.input_dim, residual.knots * D, config.critic_hidden, config.critic_members)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_target = copy.deepcopy(self.critic)
         self.actor_target.requires_grad_(False)
@@ -166,27 +182,32 @@ class TD3:
             next_low = (next_low + noise).clamp(-bound, bound)
             # Where the residual does not act next, the system executes the base chunk: action zero.
             next_low = self._executed(next_low, b["steps"]) * b["next_gated"].float()[:, None, None]
-            q1_next, q2_next = self.critic_target(next_obs, next_low / bound)
+            q_next = self.critic_target(next_obs, next_low / bound)
+            if cfg.critic_subset < cfg.critic_members:  # RLPD / REDQ: pessimism over a random subset
+                pick = torch.randperm(cfg.critic_members, generator=self._generator)[: cfg.critic_subset]
+                q_next = q_next[pick]
             not_done = 1.0 - b["done"].float()
-            target = cfg.reward_scale * b["reward"] + cfg.gamma * not_done * torch.min(q1_next, q2_next)
-        q1, q2 = self.critic(obs, b["action"] / bound)
-        critic_loss = nn.functional.mse_loss(q1, target) + nn.functional.mse_loss(q2, target)
+            target = cfg.reward_scale * b["reward"] + cfg.gamma * not_done * q_next.min(dim=0).values
+        q = self.critic(obs, b["action"] / bound)
+        critic_loss = nn.functional.mse_loss(q, target.expand_as(q), reduction="none").mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
         self.critic_opt.step()
         _soft_update(self.critic_target, self.critic, cfg.tau)
         self.updates += 1
-        out = {"critic_loss": critic_loss.item(), "q": q1.detach().mean().item(), "target": target.mean().item()}
+        out = {"critic_loss": critic_loss.item(), "q": q[0].detach().mean().item(), "target": target.mean().item()}
 
         gated = b["gated"].float()
         if update_actor and self.updates % cfg.policy_delay == 0:
             low = self.actor.act_low(b["reference"], b["embedding"], b["state"])
-            q = self.critic.q1(torch.cat([obs.detach(), (self._executed(low, b["steps"]) / bound).flatten(1)], 1))
+            x = torch.cat([obs.detach(), (self._executed(low, b["steps"]) / bound).flatten(1)], 1)
+            members = self.critic.members[:1] if cfg.actor_q == "first" else self.critic.members
+            q_actor = torch.stack([m(x).squeeze(-1) for m in members]).mean(dim=0)
             l2 = ((low / bound) ** 2).mean(dim=(1, 2))
             # Gated rows: maximise Q (near zero). Other rows: only the pull to zero, since the inference service
             # applies the adapter in every phase and it must not act where it does not learn.
-            per_row = gated * (-q.squeeze(-1) + cfg.actor_l2 * l2) + (1.0 - gated) * cfg.ungated_l2 * l2
+            per_row = gated * (-q_actor + cfg.actor_l2 * l2) + (1.0 - gated) * cfg.ungated_l2 * l2
             if cfg.intervention_bc:
                 # The operator's correction as a target where one exists: within a small episode budget the
                 # critic's gradient alone moves the residual slowly, an intervention says where to go.

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from services.edge_actor.checkpoint import (
     CheckpointError,
@@ -106,6 +107,24 @@ def test_td3_starts_at_zero_and_learns_the_best_residual() -> None:
     train(td3, buf, 600)
     out = actor_output(td3, buf)
     np.testing.assert_allclose(out.mean(0), TARGET, atol=0.2 * CFG.bound)
+
+
+def test_the_rlpd_ensemble_learns_the_best_residual_too() -> None:
+    buf = filled(2000)
+    cfg = TD3Config(
+        batch_size=128, actor_l2=0.0, policy_delay=1, actor_lr=1e-3, critic_lr=1e-3,
+        critic_members=10, critic_subset=2, actor_q="mean",
+    )  # fmt: skip
+    td3 = TD3(CFG, cfg)
+    assert len(td3.critic.members) == 10
+    assert (actor_output(td3, buf) == 0).all()
+    train(td3, buf, 600)
+    np.testing.assert_allclose(actor_output(td3, buf).mean(0), TARGET, atol=0.2 * CFG.bound)
+
+
+def test_a_target_subset_larger_than_the_ensemble_is_refused() -> None:
+    with pytest.raises(ValidationError, match="critic_subset"):
+        TD3Config(critic_members=2, critic_subset=3)
 
 
 def test_the_actor_does_not_learn_outside_gated_phases() -> None:
