@@ -10,7 +10,10 @@ loopback: redis-server, the Zenoh router, ``python -m services.inference --check
 edge's API. Evaluation episodes run in this process without an operator (their own seeds, the same
 seeds and policy-noise seeds for every evaluation, so the comparisons are paired): the base policy
 first, then the policy with the edge's adapter at each `--eval-at` point (training paused meanwhile).
-In evaluation the residual acts only in the gated phases (`--gate`), as the design intends.
+In evaluation the residual acts only in the gated phases (`--gate`), as the design intends. Before each
+evaluation the rollouts pause until the learner has made every update the update-to-data ratio owes
+(`--no-drain`: evaluate at once), so a learner slower than the rollouts (a larger critic ensemble, a loaded
+machine) is compared at the same number of updates per transition.
 
 Prints the success curve and the final rates with 95% Wilson intervals, writes ``inner_loop.png`` and
 ``inner_loop.json`` under `--out`. Target (issue 8): +20 points over the base policy within 150 episodes.
@@ -56,6 +59,11 @@ def served_config(checkpoint: Path | None) -> PolicyConfig:
     if checkpoint is None:
         return PolicyConfig()
     return from_dict(PolicyConfig, read_manifest(checkpoint, "policy")["config"])
+
+
+def drained(status: dict[str, Any]) -> bool:
+    """The edge has spent its update-to-data budget (less than one update left) and finished warming up."""
+    return status["budget"] < 1.0 and status["warmup_left"] == 0
 
 
 def td3_fields(pairs: list[str]) -> dict[str, Any]:
@@ -107,6 +115,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument(
         "--train-max-steps", type=int, default=None,
         help="step limit of training episodes (default: the task's); evaluation keeps the task's limit",
+    )  # fmt: skip
+    p.add_argument(
+        "--drain", action=argparse.BooleanOptionalAction, default=True,
+        help="before each evaluation, pause the rollouts until the learner has made every update the "
+        "update-to-data ratio owes (a learner slower than the rollouts otherwise enters it with fewer updates)",
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/inner_loop"))
@@ -172,8 +185,10 @@ def main() -> None:
 
                 stack.wait(reached, 7200, f"{at} training episodes")
                 final = at == total
-                if not final:
+                if not final or args.drain:
                     stack.operator("pause")
+                if args.drain:
+                    stack.wait(lambda: drained(stack.edge_status()), 3600, f"the learner's budget after {at} episodes")
                 done = summaries.count()
                 points.append(EvalPoint(done, "residual", evaluator.run(seeds, stack.edge_id, f"residual @ {done}")))
                 e = points[-1].evaluation
@@ -227,7 +242,8 @@ def report(
     print(f"final: base {base.rate:.2f} -> residual {final.rate:.2f} ({delta * 100:+.0f} points; target +20)")
     print(
         f"edge: {status['online_rows']} online rows, {status['prior_rows']} prior rows, {status['updates']} updates "
-        f"({status['actor_updates']} actor), adapter v{status['adapter_version']}; {seconds / 60:.1f} min"
+        f"({status['actor_updates']} actor, {status['budget']:.0f} owed), adapter v{status['adapter_version']}; "
+        f"{seconds / 60:.1f} min"
     )
     results = {
         "args": {k: str(v) for k, v in vars(args).items()},
