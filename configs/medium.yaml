@@ -29,6 +29,9 @@
 # 2026-12-14, evening (docs/results/training_probes_v9.md): stage 3 3500 -> 6000 steps. Stage 3 alone at 6500 steps
 #   scored seen PnP-Easy 62.5 / 55.0 on training seeds 1 / 2 against 13.75 / 37.5 at 3500 (seen average 38.8 / 39.5
 #   against 10.5 / 23.5); the ablation figures of training_probes_v6-v8 are for 3500 steps.
+# 2026-12-15 (docs/results/training_probes_v11.md): stage 1 stays at LAM 6000 steps, the setting that meets
+#   the stage-1 issue's targets (benchmarks/stage1.py above). `--set stage1.lam.steps=2500 --set
+#   stage3.optim.steps=8000` fits stages 1-3 in 55.5 CPU-minutes (seed 0: PnP-Easy 66.25, seen average 44.5).
 name: medium
 seed: 0
 run_dir: runs/medium

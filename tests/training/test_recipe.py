@@ -12,7 +12,7 @@ from tests.training.conftest import tiny_recipe, write_recipe
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("name", ["quick.yaml", "full.yaml"])
+@pytest.mark.parametrize("name", ["quick.yaml", "medium.yaml", "full.yaml"])
 def test_shipped_recipes_validate(name: str) -> None:
     recipe = load_recipe(CONFIGS / name)
     ae, lam, wm, policy = model_configs(recipe)
