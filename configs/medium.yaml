@@ -31,7 +31,8 @@
 #   against 10.5 / 23.5); the ablation figures of training_probes_v6-v8 are for 3500 steps.
 # 2026-12-15 (docs/results/training_probes_v11.md): stage 1 stays at LAM 6000 steps, the setting that meets
 #   the stage-1 issue's targets (benchmarks/stage1.py above). `--set stage1.lam.steps=2500 --set
-#   stage3.optim.steps=8000` fits stages 1-3 in 55.5 CPU-minutes (seed 0: PnP-Easy 66.25, seen average 44.5).
+#   stage3.optim.steps=8000` fits stages 1-3 in 55.5 / 55.7 CPU-minutes (seeds 0 / 1: PnP-Easy 66.25 / 66.25, seen
+#   average 44.5 / 40.0; the default recipe: 70.0 / 28.75 and 41.15 / 18.85 in 63.1 / 72.5).
 name: medium
 seed: 0
 run_dir: runs/medium
