@@ -150,7 +150,8 @@ def test_fixed_camera_makes_camera_term_identity(case: tuple[np.ndarray, ...]) -
     fixed = np.repeat(cam_t[None], len(ee_targets_cam), axis=0)
     rel = g.to_chunk_relative(ee_state_cam, ee_targets_cam, cam_t, fixed)
     direct = g.se3_inverse(ee_state_cam) @ ee_targets_cam  # no camera term at all
-    np.testing.assert_allclose(g.pose6_to_matrix(rel), direct, atol=1e-8)
+    # The pose6 log map rounds rotations under _SMALL_ANGLE (1e-6 rad) to zero; hypothesis found a 2.4e-7 rad one.
+    np.testing.assert_allclose(g.pose6_to_matrix(rel), direct, atol=2 * g._SMALL_ANGLE)
 
 
 def test_a_near_identity_target_keeps_its_own_axis() -> None:
