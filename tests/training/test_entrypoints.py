@@ -57,6 +57,19 @@ def test_a_finished_stage_resumes_without_training(trained: Path) -> None:
     assert json.loads((trained / "stage3" / "manifest.json").read_text())["resumed_from_step"] == 3
 
 
+def test_a_rerun_stage1_keeps_its_components_seconds(trained: Path) -> None:
+    """Re-reporting a finished stage 1 (benchmarks/stage1.py does) loads its components: the manifest's
+    CPU seconds must still include what training them took, not only the reload."""
+    component_cpu = sum(
+        json.loads((trained / "stage1" / c / "manifest.json").read_text())["seconds"]["cpu"]
+        for c in ("frame_ae", "lam", "wm")
+    )
+    train.main(["stage1", "--config", str(trained.parent / "tiny.yaml"), "--no-progress"])
+    seconds = json.loads((trained / "stage1" / "manifest.json").read_text())["seconds"]
+    assert seconds["reused_cpu"] == pytest.approx(component_cpu)
+    assert seconds["cpu"] > component_cpu and seconds["train_cpu"] >= component_cpu
+
+
 def test_evaluate_cli(trained: Path, tmp_path: Path) -> None:
     rep = evaluate.main([
         "--checkpoint", str(trained / "stage3" / "policy"), "--split", "seen", "--split", "big", "--trials", "1",

@@ -67,13 +67,17 @@ def _component(
     seed: int,
     progress: bool,
     histories: dict[str, list[dict[str, float]]],
+    reused: dict[str, float],
     finish: Callable[[nn.Module], None] | None = None,
 ) -> nn.Module:
-    """Train `module` unless its checkpoint exists; `finish` runs once after training, before saving."""
+    """Train `module` unless its checkpoint exists; `finish` runs once after training, before saving.
+    A loaded component adds the seconds its training took (its manifest's) to `reused`."""
     target = out / kind
     if (target / "manifest.json").is_file():
         loaded, manifest = load_component(target, kind)
         histories[kind] = manifest.get("history", [])
+        for k in ("wall", "cpu"):
+            reused[k] += float(manifest.get("seconds", {}).get(k, 0.0))
         return loaded
     loop = TrainLoop(
         f"stage1 {kind}", {kind: module}, list(module.parameters()), cfg, target / "train_state", seed, progress
@@ -132,6 +136,8 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
     clips = load_clips(refs, ae_cfg.image_size, cfg.gap, progress)
     train, held = split_holdout(clips, cfg.holdout_fraction, recipe.seed)
     histories: dict[str, list[dict[str, float]]] = {}
+    # Components trained by an earlier run (resumed or re-reported) still count in the stage's seconds.
+    reused = {"wall": 0.0, "cpu": 0.0}
     seed = recipe.seed
     gap = cfg.gap
 
@@ -150,7 +156,7 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
 
     ae = _component(
         out, "frame_ae", ae, cfg=cfg.frame_ae, step_fn=ae_step, seed=seed, progress=progress, histories=histories,
-        finish=fit_stats,
+        reused=reused, finish=fit_stats,
     )  # fmt: skip
 
     lam = None
@@ -165,8 +171,9 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
             return loss, _floats(terms)
 
         lam = _component(
-            out, "lam", lam, cfg=cfg.lam, step_fn=lam_step, seed=seed + 1, progress=progress, histories=histories
-        )
+            out, "lam", lam, cfg=cfg.lam, step_fn=lam_step, seed=seed + 1, progress=progress, histories=histories,
+            reused=reused,
+        )  # fmt: skip
 
     latents = encode_clips(ae, train)  # type: ignore[arg-type]
     labels = label_clips(lam, train, gap) if lam is not None else None  # type: ignore[arg-type]
@@ -192,8 +199,12 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
         )
         return loss, _floats(terms)
 
-    wm = _component(out, "wm", wm, cfg=cfg.wm, step_fn=wm_step, seed=seed + 2, progress=progress, histories=histories)
-    train_wall, train_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    wm = _component(
+        out, "wm", wm, cfg=cfg.wm, step_fn=wm_step, seed=seed + 2, progress=progress, histories=histories,
+        reused=reused,
+    )  # fmt: skip
+    train_wall = time.perf_counter() - wall0 + reused["wall"]
+    train_cpu = time.process_time() - cpu0 + reused["cpu"]
     plot_curves(histories, out / "loss.png", f"{recipe.name} stage 1")
     metrics = stage1_metrics(
         ae, lam, wm, tokenizer, clips, held=held or train, gap=gap, batch=cfg.diagnostics_batch, seed=seed
@@ -211,10 +222,11 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
         },
         "metrics": {**{k: summary(h) for k, h in histories.items()}, **metrics},
         "seconds": {
-            "wall": time.perf_counter() - wall0,
-            "cpu": time.process_time() - cpu0,
+            "wall": time.perf_counter() - wall0 + reused["wall"],
+            "cpu": time.process_time() - cpu0 + reused["cpu"],
             "train_wall": train_wall,
             "train_cpu": train_cpu,
+            "reused_cpu": reused["cpu"],
         },
         "torch_threads": torch.get_num_threads(),
         "load_average": os.getloadavg(),
