@@ -86,7 +86,12 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--eval-at", type=int, nargs="*", default=[50, 100], help="extra evaluations after N episodes")
     p.add_argument("--envs", type=int, default=2, help="environments of the rollout worker")
     p.add_argument("--chunk-steps", type=int, default=8, help="K: executed steps per chunk")
-    p.add_argument("--demos", type=int, default=20, help="post-training demonstrations (seen split) for the prior")
+    p.add_argument(
+        "--demos",
+        type=int,
+        default=20,
+        help="post-training demonstrations (seen split) for the prior (0: none, the prior holds interventions only)",
+    )
     p.add_argument("--gate", nargs="+", default=["approach", "grasp", "place"], help="phases the residual acts in")
     p.add_argument("--bound", type=float, default=0.05, help="residual bound (m / gripper fraction)")
     p.add_argument(
@@ -133,14 +138,18 @@ def main() -> None:
     config = served_config(args.checkpoint)
     image_size = config.vlm.vision.image_size
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; output in {out}")
-    demos = generate_demos(out / "demos", args.task, args.demos, seed=args.seed + 7, image_size=image_size)
+    demos = (
+        generate_demos(out / "demos", args.task, args.demos, seed=args.seed + 7, image_size=image_size)
+        if args.demos
+        else None
+    )
     evaluator: Evaluator | None = None
     with RLStack(out) as stack:
         try:
             stack.start_inference(None if args.random_init else args.checkpoint)
             stack.start_edge(
                 {
-                    "TANDEM_EDGE_DEMOS_DIR": str(demos),
+                    **({} if demos is None else {"TANDEM_EDGE_DEMOS_DIR": str(demos)}),
                     "TANDEM_EDGE_DEMO_STRIDE": str(args.chunk_steps),
                     "TANDEM_EDGE_GATE_PHASES": json.dumps(args.gate),
                     "TANDEM_EDGE_RESIDUAL": json.dumps(
@@ -155,7 +164,8 @@ def main() -> None:
                 }
             )  # fmt: skip
             stack.wait_ready()
-            stack.wait(lambda: stack.edge_status()["demos_loaded"], 900, "demonstrations labelled")
+            if demos is not None:
+                stack.wait(lambda: stack.edge_status()["demos_loaded"], 900, "demonstrations labelled")
             evaluator = Evaluator(
                 stack.inference_url, args.task, args.split, chunk_steps=args.chunk_steps, gate=args.gate,
                 image_size=image_size,
