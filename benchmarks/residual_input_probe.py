@@ -44,6 +44,7 @@ from torch import Tensor, nn
 from shared.embodiments import get_embodiment
 from shared.residual import ResidualConfig
 from shared.vlwa import ActRequest, VLWAPolicy
+from shared.vlwa.object_head import OFFSET_SCALE
 from shared.vlwa.observation import SpatialSoftmax
 
 F64 = NDArray[np.float64]
@@ -134,7 +135,7 @@ def attention_readout(tokens: F64, valid: NDArray, Y: F64, steps: int, seed: int
     params = [query, *attn.parameters(), *head.parameters()]
     opt = torch.optim.Adam(params, 1e-3, weight_decay=1e-4)
     x, m = torch.tensor(tokens, dtype=torch.float32), torch.tensor(valid)
-    y = torch.tensor(Y, dtype=torch.float32) / 0.1
+    y = torch.tensor(Y, dtype=torch.float32) / OFFSET_SCALE  # the object head's units
 
     def forward(xb: Tensor, mb: Tensor) -> Tensor:
         pooled, _ = attn(query.expand(len(xb), -1, -1), xb, xb, key_padding_mask=~mb, need_weights=False)
@@ -149,7 +150,7 @@ def attention_readout(tokens: F64, valid: NDArray, Y: F64, steps: int, seed: int
 
     def predict(t2: F64, v2: NDArray) -> F64:
         with torch.no_grad():
-            out = forward(torch.tensor(t2, dtype=torch.float32), torch.tensor(v2)) * 0.1
+            out = forward(torch.tensor(t2, dtype=torch.float32), torch.tensor(v2)) * OFFSET_SCALE
         return out.numpy().astype(np.float64)
 
     return predict
