@@ -33,6 +33,9 @@
 #   the stage-1 issue's targets (benchmarks/stage1.py above). `--set stage1.lam.steps=2500 --set
 #   stage3.optim.steps=8000` fits stages 1-3 in 55.5 / 55.7 CPU-minutes (seeds 0 / 1: PnP-Easy 66.25 / 66.25, seen
 #   average 44.5 / 40.0; the default recipe: 70.0 / 28.75 and 41.15 / 18.85 in 63.1 / 72.5).
+# 2026-12-15, later (docs/results/training_probes_v12.md): that variant's stage 1 measured with benchmarks/stage1.py:
+#   LAM gap 0.53 over all sources (target <= 0.5; arm7 0.50), probe R^2 0.73, LAC-WM lower with the latent, so LAM 6000
+#   stays the default and the within-budget variant stays an override.
 name: medium
 seed: 0
 run_dir: runs/medium
