@@ -78,7 +78,18 @@ class Evaluation:
 class Evaluator:
     """Episodes without an operator, in this process (one env, reused across evaluations)."""
 
-    def __init__(self, url: str, task: str, split: str, *, chunk_steps: int, gate: list[str], image_size: int) -> None:
+    def __init__(
+        self,
+        url: str,
+        task: str,
+        split: str,
+        *,
+        chunk_steps: int,
+        gate: list[str],
+        image_size: int,
+        noise_scale: float = 1.0,
+    ) -> None:
+        self.noise_scale = noise_scale
         self.env = make_env("arm7", task, split, image_size=image_size)
         self.client = InferenceClient(url, timeout_s=60.0, retry_for_s=120.0)
         self.chunk_steps = chunk_steps
@@ -94,7 +105,7 @@ class Evaluator:
                 resp = self.client.act(
                     embodiment=emb.name, instruction=obs["instruction"], state=obs["state"],
                     views={v: obs[v] for v in emb.views}, mode="eval", residual_adapter=adapter,
-                    seed=(seed * 1000 + decision) % (2**31 - 1), client_id="evaluator",
+                    seed=(seed * 1000 + decision) % (2**31 - 1), client_id="evaluator", noise_scale=self.noise_scale,
                 )  # fmt: skip
                 models.add(resp.model_version)
                 if resp.residual_version is not None:

@@ -28,6 +28,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--tasks", nargs="+", default=None, help="only these tasks (default: every arm7 task)")
     p.add_argument("--chunk-steps", type=int, default=8, help="steps of each chunk played before replanning")
     p.add_argument("--flow-steps", type=int, default=None, help="Euler steps per chunk (default: the policy's)")
+    p.add_argument(
+        "--noise-scale", type=float, default=1.0, help="scale of the flow's starting noise, in [0, 1] (default 1)"
+    )
     p.add_argument("--videos", type=int, default=1, help="trials per task and split saved as GIF")
     p.add_argument("--seed-base", type=int, default=None, help="variation seed of trial 0 (default 10,000,000)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: <checkpoint>/../eval)")
@@ -38,6 +41,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         p.error("--trials must be >= 1")
     if a.chunk_steps < 1:
         p.error("--chunk-steps must be >= 1")
+    if not 0.0 <= a.noise_scale <= 1.0:
+        p.error("--noise-scale must lie in [0, 1]")
     return a
 
 
@@ -60,9 +65,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if not (a.checkpoint / "manifest.json").is_file():
             raise SystemExit(f"--checkpoint {a.checkpoint}: not a policy directory (no manifest.json)")
         policy = VLWAPolicy.load(a.checkpoint)
-        controller = PolicyController(policy, flow_steps=a.flow_steps)
+        controller = PolicyController(policy, flow_steps=a.flow_steps, noise_scale=a.noise_scale)
         label, image_size = policy.info.version, policy.config.vlm.vision.image_size
-        meta = {"checkpoint": str(a.checkpoint), "version": policy.info.version}
+        meta = {"checkpoint": str(a.checkpoint), "version": policy.info.version, "noise_scale": a.noise_scale}
         out = a.out or a.checkpoint.parent / "eval"
     config = HarnessConfig(
         splits=splits,

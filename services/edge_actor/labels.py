@@ -50,10 +50,18 @@ class Labeler:
     """Labels recorded steps with the VLWA the inference service serves."""
 
     def __init__(
-        self, client: InferenceClient, client_id: str, *, wait_for_version_s: float = 120.0, concurrency: int = 8
+        self,
+        client: InferenceClient,
+        client_id: str,
+        *,
+        wait_for_version_s: float = 120.0,
+        concurrency: int = 8,
+        noise_scale: float = 1.0,
     ) -> None:
         self.client = client
         self.client_id = client_id
+        # The workers' noise scale: a relabelled reference must come from the distribution they act with.
+        self.noise_scale = noise_scale
         self.wait_for_version_s = wait_for_version_s
         # Requests in flight at once: the service batches concurrent requests, so relabelling a buffer
         # after a VLWA sync runs at batch throughput instead of one round trip per step.
@@ -91,6 +99,7 @@ class Labeler:
                 step=t,
                 return_embedding=True,
                 seed=label_seed(ep.path.name, t),
+                noise_scale=self.noise_scale,
             )
             if version is None or resp.model_version == version:
                 break

@@ -85,7 +85,7 @@ class EdgeRuntime:
             recording_wait_s=s.forward_recording_wait_s,
         ).start()  # fmt: skip
         self._labeler_client = InferenceClient(s.inference_url, timeout_s=30.0, retry_for_s=30.0)
-        labeler = Labeler(self._labeler_client, client_id=f"{s.node_id}-labeler")
+        labeler = Labeler(self._labeler_client, client_id=f"{s.node_id}-labeler", noise_scale=s.label_noise_scale)
         self._publication = AdapterPublication(self.session, self.redis, s.data_dir / "artifacts", self._key, s.node_id)
         config = LoopConfig(
             edge_id=s.node_id, residual=s.residual, td3=s.td3, gate=self.gate, online_capacity=s.online_capacity,

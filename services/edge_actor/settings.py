@@ -40,6 +40,9 @@ class EdgeSettings(BaseSettings):
     refresh_mode: Literal["relabel", "drop"] = Field(
         "relabel", description="after a VLWA sync: relabel stored rows through the inference service, or drop them"
     )
+    label_noise_scale: float = Field(
+        1.0, ge=0.0, le=1.0, description="VLWA flow-noise scale of relabels and demonstration labels (the workers')"
+    )
     residual: ResidualConfig = Field(
         default_factory=ResidualConfig, description="the residual actor (JSON: knots, bound, hidden, explore_std, ...)"
     )

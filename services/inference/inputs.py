@@ -59,6 +59,7 @@ def make_job(
         PolicyRequest(views, request.instruction, np.asarray(request.state, dtype=np.float64), request.embodiment),
         mode=request.mode,
         seed=request.seed,
+        noise_scale=request.noise_scale,
         adapter=name,
         camera_world=camera_world,
     )

@@ -108,6 +108,7 @@ class Job:
     request: PolicyRequest
     mode: Literal["eval", "explore"] = "eval"
     seed: int | None = None
+    noise_scale: float = 1.0
     adapter: str | None = None
     camera_world: NDArray[np.float64] | None = None
 
@@ -184,15 +185,19 @@ def _outcome(
 
 def _act(policy: VLWAPolicy, jobs: Sequence[Job]) -> list[ActResult | Exception]:
     results: list[ActResult | Exception | None] = [None] * len(jobs)
-    free = [i for i, j in enumerate(jobs) if j.seed is None]
-    # act_batch takes one noise generator per call, so a seeded job needs a call of its own.
-    groups = [(free, None)] if free else []
-    groups += [([i], j.seed) for i, j in enumerate(jobs) if j.seed is not None]
-    for idx, seed in groups:
+    # act_batch takes one noise generator and one noise scale per call: unseeded jobs share a call per
+    # noise scale, a seeded job needs a call of its own.
+    free: dict[float, list[int]] = {}
+    for i, j in enumerate(jobs):
+        if j.seed is None:
+            free.setdefault(j.noise_scale, []).append(i)
+    groups = [(idx, None, scale) for scale, idx in free.items()]
+    groups += [([i], j.seed, j.noise_scale) for i, j in enumerate(jobs) if j.seed is not None]
+    for idx, seed, scale in groups:
         generator = None if seed is None else torch.Generator().manual_seed(seed)
         try:
             out: list[ActResult | Exception] = list(
-                policy.act_batch([jobs[i].request for i in idx], generator=generator)
+                policy.act_batch([jobs[i].request for i in idx], generator=generator, noise_scale=scale)
             )
         except Exception as exc:
             if len(idx) == 1:

@@ -85,6 +85,9 @@ class SimSettings(BaseSettings):
         "over (the intervention as feedback on the policy's last action, as RLIF does)",
     )  # fmt: skip
     use_residual: bool = Field(True, description="name the edge's residual adapter in POST /act")
+    noise_scale: float = Field(
+        1.0, ge=0.0, le=1.0, description="scale of the VLWA's flow noise in POST /act (1: sample the policy)"
+    )
     residual_knots: int = Field(4, ge=1, description="knots of the edge's residual (to report its low-dim action)")
     act_timeout_s: float = Field(10.0, gt=0, description="timeout of one POST /act")
     act_retry_s: float = Field(5.0, gt=0, description="retry window of one POST /act before logging and retrying")

@@ -73,6 +73,9 @@ class ActRequest(BaseModel):
     residual_adapter: Id | None = Field(None, description="name of an edge's residual adapter to apply")
     return_embedding: bool = Field(False, description="also return the policy's visual embedding")
     seed: int | None = Field(None, ge=0, le=2**31 - 1, description="noise seed, for reproducible chunks")
+    noise_scale: float = Field(
+        1.0, ge=0.0, le=1.0, description="scale of the flow's starting noise: 1 samples the policy, 0 its one chunk"
+    )
 
     @field_validator("embodiment")
     @classmethod

@@ -189,10 +189,20 @@ class VLWAPolicy:
 
     @torch.inference_mode()
     def act_batch(
-        self, requests: Sequence[ActRequest], *, generator: torch.Generator | None = None, steps: int | None = None
+        self,
+        requests: Sequence[ActRequest],
+        *,
+        generator: torch.Generator | None = None,
+        steps: int | None = None,
+        noise_scale: float = 1.0,
     ) -> list[ActResult]:
         """One chunk per request (embodiments may differ). Noise is drawn per request, in order, from
-        `generator`, so act_batch([a, b]) matches act(a) then act(b) with the same generator."""
+        `generator`, so act_batch([a, b]) matches act(a) then act(b) with the same generator.
+
+        `noise_scale` multiplies the starting noise: 1 samples the learned distribution, below 1 narrows
+        it toward the flow's image of the prior's mean (0: one deterministic chunk per input)."""
+        if not 0.0 <= noise_scale <= 1.0:
+            raise ValueError(f"noise_scale must lie in [0, 1], got {noise_scale}")
         if not requests:
             return []
         obs = self._views(requests)
@@ -204,7 +214,7 @@ class VLWAPolicy:
             offset=self.model.object_token(U, U_valid),
         )  # fmt: skip
         H = self.config.expert.horizon
-        noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests])
+        noise = torch.stack([torch.randn(H, CANONICAL_DIM, generator=generator) for _ in requests]) * noise_scale
         chunks = self.model.expert.sample(ctx, noise, steps).numpy()
         embeddings = self._pool(U, U_valid).numpy()
         results: list[ActResult | None] = [None] * len(requests)
@@ -228,8 +238,10 @@ class VLWAPolicy:
         *,
         generator: torch.Generator | None = None,
         steps: int | None = None,
+        noise_scale: float = 1.0,
     ) -> ActResult:
-        return self.act_batch([ActRequest(views, instruction, state, embodiment)], generator=generator, steps=steps)[0]
+        request = ActRequest(views, instruction, state, embodiment)
+        return self.act_batch([request], generator=generator, steps=steps, noise_scale=noise_scale)[0]
 
     @torch.inference_mode()
     def embedding(

@@ -76,6 +76,24 @@ def test_a_seeded_request_is_reproducible_and_matches_the_policy(
     np.testing.assert_allclose(a.native, expected.native, atol=1e-5)
 
 
+def test_noise_scale_reaches_the_policy_per_request(server: LiveServer, reference_policy: VLWAPolicy) -> None:
+    rng = np.random.default_rng(4)
+    state, views = random_state(rng, "arm7"), random_views(rng, "arm7")
+    ask = {"embodiment": "arm7", "instruction": "stack", "state": state, "views": views}
+    # Unseeded requests at 0 and 1 may share a batch: each must still get its own scale.
+    asks = [{"noise_scale": 0.0}, {"noise_scale": 1.0}, {"noise_scale": 0.0}, {"noise_scale": 0.5, "seed": 3}]
+    with InferenceClient(server.url) as client, ThreadPoolExecutor(len(asks)) as pool:
+        zero_a, one, zero_b, half = pool.map(lambda extra: client.act(**ask, **extra), asks)
+    expected = reference_policy.act(views, "stack", state, "arm7", noise_scale=0.0)
+    np.testing.assert_allclose(zero_a.canonical, expected.canonical, atol=1e-5)
+    np.testing.assert_allclose(zero_b.canonical, expected.canonical, atol=1e-5)
+    assert not np.allclose(one.canonical, expected.canonical, atol=1e-3)
+    seeded = reference_policy.act(
+        views, "stack", state, "arm7", generator=torch.Generator().manual_seed(3), noise_scale=0.5
+    )
+    np.testing.assert_allclose(half.canonical, seeded.canonical, atol=1e-5)
+
+
 def test_the_async_client_gets_each_concurrent_request_its_own_answer_and_raises_server_errors(
     server: LiveServer, reference_policy: VLWAPolicy
 ) -> None:

@@ -148,6 +148,11 @@ def test_unknown_residual_adapter(live: LiveServer) -> None:
     refused(live, body() | {"residual_adapter": "edge-nobody"}, 422, "residual_adapter", "edge-nobody")
 
 
+def test_noise_scale_out_of_range(live: LiveServer) -> None:
+    refused(live, body() | {"noise_scale": 1.5}, 422, "noise_scale", "less than or equal to 1")
+    refused(live, body() | {"noise_scale": -0.1}, 422, "noise_scale", "greater than or equal to 0")
+
+
 def test_camera_pose_that_is_not_rigid(live: LiveServer) -> None:
     scaled = (np.eye(4) * 2.0).tolist()
     scaled[3][3] = 1.0

@@ -63,6 +63,21 @@ def test_act_and_act_batch_agree(policy, random_views, random_state, rng) -> Non
     assert policy.act_batch([]) == []
 
 
+def test_noise_scale_narrows_the_sampled_chunks(policy, random_views, random_state, rng) -> None:
+    requests = _requests(rng, random_views, random_state)[:2]
+    default, unit = (
+        policy.act_batch(requests, generator=_gen(1)),
+        policy.act_batch(requests, generator=_gen(1), noise_scale=1.0),
+    )
+    assert all(np.array_equal(a.canonical, b.canonical) for a, b in zip(default, unit, strict=True))
+    # At 0 the generator no longer matters: one chunk per input.
+    zero = [policy.act_batch(requests, generator=_gen(s), noise_scale=0.0) for s in (1, 2)]
+    assert all(np.array_equal(a.canonical, b.canonical) for a, b in zip(*zero, strict=True))
+    assert not np.allclose(zero[0][0].canonical, default[0].canonical)
+    with pytest.raises(ValueError, match="noise_scale"):
+        policy.act_batch(requests, noise_scale=1.5)
+
+
 def test_embedding_matches_act(policy, random_views, random_state, rng) -> None:
     r = _requests(rng, random_views, random_state)[0]
     e = policy.embedding(r.views, r.instruction, r.state, r.embodiment)

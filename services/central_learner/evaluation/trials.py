@@ -47,6 +47,7 @@ def relative_chunk(env: TandemEnv, native: NDArray, state: NDArray, info: dict[s
 class PolicyController:
     policy: VLWAPolicy
     flow_steps: int | None = None
+    noise_scale: float = 1.0
     _env: TandemEnv | None = field(default=None, init=False)
     _generator: torch.Generator = field(default_factory=torch.Generator, init=False)
 
@@ -59,7 +60,13 @@ class PolicyController:
         emb = self._env.embodiment
         views = {v: obs[v] for v in emb.views}
         result = self.policy.act(
-            views, obs["instruction"], obs["state"], emb.name, generator=self._generator, steps=self.flow_steps
+            views,
+            obs["instruction"],
+            obs["state"],
+            emb.name,
+            generator=self._generator,
+            steps=self.flow_steps,
+            noise_scale=self.noise_scale,
         )
         return relative_chunk(self._env, result.native, obs["state"], info)
 

@@ -40,8 +40,10 @@ class PolicyLink:
         timeout_s: float = 10.0,
         retry_for_s: float = 5.0,
         adapter_retry_s: float = 10.0,
+        noise_scale: float = 1.0,
     ) -> None:
         self.client_id = client_id
+        self.noise_scale = noise_scale
         self.adapter = adapter
         self._stop = stop
         self._client = InferenceClient(url, timeout_s=timeout_s, retry_for_s=retry_for_s)
@@ -60,7 +62,8 @@ class PolicyLink:
             try:
                 response = self._client.act(
                     embodiment=embodiment, instruction=instruction, state=state, views=views, mode="explore",
-                    client_id=self.client_id, residual_adapter=adapter, return_embedding=True, **ids,
+                    client_id=self.client_id, residual_adapter=adapter, return_embedding=True,
+                    noise_scale=self.noise_scale, **ids,
                 )  # fmt: skip
             except InferenceError as exc:
                 if adapter is not None and exc.status in _ADAPTER_STATUS and "residual_adapter" in str(exc):

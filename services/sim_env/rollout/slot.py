@@ -125,7 +125,7 @@ class EnvSlot:
         self.policy = PolicyLink(
             cfg.inference_url, client_id=self.env_id, adapter=cfg.edge_id if cfg.use_residual else None,
             stop=self.stop, timeout_s=cfg.act_timeout_s, retry_for_s=cfg.act_retry_s,
-            adapter_retry_s=cfg.adapter_retry_s,
+            adapter_retry_s=cfg.adapter_retry_s, noise_scale=cfg.noise_scale,
         )  # fmt: skip
         if cfg.operator.enabled:
             token = cfg.secrets.operator_token
