@@ -25,6 +25,9 @@ def main() -> None:
     p.add_argument("runs", nargs="+", type=Path, help="--out directories of inner_loop.py (each holds inner_loop.json)")
     p.add_argument("--out", type=Path, default=None, help="PNG of the curves (default: none)")
     a = p.parse_args()
+    missing = [str(run) for run in a.runs if not (run / "inner_loop.json").is_file()]
+    if missing:
+        p.error(f"no inner_loop.json (an unfinished run?) in: {', '.join(missing)}")
     results = [(run, json.loads((run / "inner_loop.json").read_text())) for run in a.runs]
     deltas, finals, n_total = [], 0, 0
     for run, r in results:
