@@ -20,6 +20,11 @@ Prints the success curve and the final rates with 95% Wilson intervals, writes `
 
     .venv/bin/python benchmarks/inner_loop.py --checkpoint DIR [--episodes 150] [--eval-episodes 30]
     .venv/bin/python benchmarks/inner_loop.py --random-init --episodes 4 --eval-episodes 2   # smoke run
+
+The setting that meets the target (docs/results/training_probes_v13.md: +35.6 points over twelve seeds):
+``--operator-hold subtask --stall-decisions 3 --operator-budget 300 --train-max-steps 200 --explore-std 0.1
+--intervention-bc 10 --chunk-steps 4``. The defaults are the first experiments' (K = 8 among them), kept so
+that the commands of earlier rounds still mean what they meant.
 """
 
 from __future__ import annotations
@@ -99,6 +104,10 @@ def parse_args() -> argparse.Namespace:
         help="per-dimension bounds (ee x, y, z in m, gripper fraction); default: --bound for each",
     )  # fmt: skip
     p.add_argument("--explore-std", type=float, default=0.3, help="explore-mode residual noise (fraction of bound)")
+    p.add_argument(
+        "--noise-scale", type=float, default=1.0,
+        help="VLWA flow-noise scale of every POST /act: rollouts, labels and evaluations (1: sample the policy)",
+    )  # fmt: skip
     p.add_argument("--utd", type=float, default=2.0, help="gradient updates per rollout transition")
     p.add_argument(
         "--intervention-bc", type=float, default=0.0, help="TD3Config.intervention_bc (pull toward operator actions)"
@@ -160,6 +169,7 @@ def main() -> None:
                         {"utd_ratio": args.utd, "intervention_bc": args.intervention_bc, **td3_fields(args.td3)}
                     ),
                     "TANDEM_EDGE_PUBLISH_EVERY": "50",
+                    "TANDEM_EDGE_LABEL_NOISE_SCALE": str(args.noise_scale),
                     "TANDEM_EDGE_SEED": str(args.seed),
                 }
             )  # fmt: skip
@@ -168,7 +178,7 @@ def main() -> None:
                 stack.wait(lambda: stack.edge_status()["demos_loaded"], 900, "demonstrations labelled")
             evaluator = Evaluator(
                 stack.inference_url, args.task, args.split, chunk_steps=args.chunk_steps, gate=args.gate,
-                image_size=image_size,
+                image_size=image_size, noise_scale=args.noise_scale,
             )  # fmt: skip
             seeds = eval_seeds(args.eval_episodes)
             points = [EvalPoint(0, "base", evaluator.run(seeds, None, "base @ 0"))]
@@ -180,7 +190,7 @@ def main() -> None:
                     "--split", args.split, "--chunk-steps", str(args.chunk_steps), "--seed", str(args.seed + 1),
                     "--image-size", str(image_size), "--operator.stall-decisions", str(args.stall_decisions),
                     "--operator.hold", args.operator_hold, "--operator.budget-steps", str(args.operator_budget),
-                    "--takeover-penalty", str(args.takeover_penalty),
+                    "--takeover-penalty", str(args.takeover_penalty), "--noise-scale", str(args.noise_scale),
                     *([] if args.train_max_steps is None else ["--max-steps", str(args.train_max_steps)]),
                 ]
             )  # fmt: skip
