@@ -223,6 +223,12 @@ def main() -> None:
                 evaluator.close()
 
 
+def operator_share(episodes: list[EpisodeSummary]) -> float:
+    """Fraction of the training episodes' env steps the operator drove (nan without steps)."""
+    steps = sum(e.steps for e in episodes)
+    return sum(e.intervention_steps for e in episodes) / steps if steps else float("nan")
+
+
 def point_json(p: EvalPoint) -> dict[str, Any]:
     e = p.evaluation
     return {
@@ -257,7 +263,8 @@ def report(
     delta = final.rate - base.rate
     print(
         f"\ntraining episodes: {len(complete)} complete, success (with operator) {train_success.mean():.2f}, "
-        f"without any intervention {autonomous.mean():.2f}, with an intervention {interventions.mean():.2f}"
+        f"without any intervention {autonomous.mean():.2f}, with an intervention {interventions.mean():.2f}, "
+        f"operator's share of steps {operator_share(complete):.0%}"
     )
     print(f"final: base {base.rate:.2f} -> residual {final.rate:.2f} ({delta * 100:+.0f} points; target +20)")
     print(

@@ -35,7 +35,12 @@ def main() -> None:
         curve = " ".join(f"{e['successes']}/{e['n']}" for e in ev)
         deltas.append(r["delta_points"])
         finals, n_total = finals + ev[-1]["successes"], n_total + ev[-1]["n"]
-        print(f"{run}: {curve}  change {r['delta_points']:+.1f}  updates {r['edge_status']['updates']}")
+        steps = sum(e["steps"] for e in r["training"])
+        share = sum(e["intervention_steps"] for e in r["training"]) / steps if steps else float("nan")
+        print(
+            f"{run}: {curve}  change {r['delta_points']:+.1f}  updates {r['edge_status']['updates']}  "
+            f"operator's share of training steps {share:.0%}"
+        )
     d = np.array(deltas)
     sd = d.std(ddof=1) if len(d) > 1 else float("nan")
     lo, hi = wilson(finals, n_total)
