@@ -42,7 +42,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from tqdm import tqdm
 
-from deploy.evaluation import Evaluation, Evaluator, eval_seeds
+from deploy.evaluation import Evaluation, Evaluator, eval_seeds, operator_share
 from services.central_learner.training.recipe import set_dotted
 from shared.schemas.transition import EpisodeSummary
 from shared.testing.rl_stack import RLStack, generate_demos
@@ -221,12 +221,6 @@ def main() -> None:
         finally:
             if evaluator is not None:
                 evaluator.close()
-
-
-def operator_share(episodes: list[EpisodeSummary]) -> float:
-    """Fraction of the training episodes' env steps the operator drove (nan without steps)."""
-    steps = sum(e.steps for e in episodes)
-    return sum(e.intervention_steps for e in episodes) / steps if steps else float("nan")
 
 
 def point_json(p: EvalPoint) -> dict[str, Any]:

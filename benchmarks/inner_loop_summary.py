@@ -17,7 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from deploy.evaluation import wilson
+from deploy.evaluation import operator_share, wilson
+from shared.schemas.transition import EpisodeSummary
 
 
 def main() -> None:
@@ -35,8 +36,7 @@ def main() -> None:
         curve = " ".join(f"{e['successes']}/{e['n']}" for e in ev)
         deltas.append(r["delta_points"])
         finals, n_total = finals + ev[-1]["successes"], n_total + ev[-1]["n"]
-        steps = sum(e["steps"] for e in r["training"])
-        share = sum(e["intervention_steps"] for e in r["training"]) / steps if steps else float("nan")
+        share = operator_share(EpisodeSummary.model_validate(e) for e in r["training"])
         print(
             f"{run}: {curve}  change {r['delta_points']:+.1f}  updates {r['edge_status']['updates']}  "
             f"operator's share of training steps {share:.0%}"

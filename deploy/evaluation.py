@@ -10,6 +10,7 @@ is executed elsewhere), as the edge's design intends. Success rates come with 95
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,7 @@ from tqdm import tqdm
 from services.sim_env import execute_chunk, make_env
 from services.sim_env.rollout.stages import current_phase
 from shared.inference_client import InferenceClient
+from shared.schemas.transition import EpisodeSummary
 
 EVAL_SEED0 = 1_000_000
 """first held-out variation seed (rollout workers and demonstrations draw theirs elsewhere)"""
@@ -31,6 +33,14 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def operator_share(episodes: Iterable[EpisodeSummary]) -> float:
+    """Fraction of the episodes' env steps an operator drove (nan without steps)."""
+    steps = interventions = 0
+    for e in episodes:
+        steps, interventions = steps + e.steps, interventions + e.intervention_steps
+    return interventions / steps if steps else float("nan")
 
 
 def eval_seeds(n: int) -> list[int]:

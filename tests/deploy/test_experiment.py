@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
 from PIL import Image
 
-from deploy.evaluation import Evaluation, wilson
+from deploy.evaluation import Evaluation, operator_share, wilson
 from deploy.experiment_report import PAPER, STRATEGIES, RunResult, TrainingStats, shape_check, write_report
 from shared.schemas.transition import EpisodeSummary
 
@@ -63,6 +64,14 @@ def synthetic(rates: dict[str, tuple[int, int, int, int]]) -> list[RunResult]:
         for task, ks in rates.items()
         for s, k in zip(STRATEGIES, ks, strict=True)
     ]
+
+
+def test_operator_share_weighs_episodes_by_their_steps() -> None:
+    # 100 steps each, 20 driven per intervention: 0, 20 and 60 of 300 steps.
+    episodes = [summary(i, success=True, interventions=k, version=1) for i, k in enumerate((0, 1, 3))]
+    assert operator_share(episodes) == pytest.approx(80 / 300)
+    assert operator_share(episodes[:1]) == 0.0
+    assert math.isnan(operator_share([]))
 
 
 def test_wilson_interval_known_values() -> None:
