@@ -232,9 +232,19 @@ class ExpertConfig:
     localisation the head is trained for instead of recovering it from U_t. Needs lambda_object > 0.
     Measured on stage 3 alone (docs/results/training_probes_v8.md): seen PnP-Easy 51.25 / 17.5 for training
     seeds 1 / 2 against 13.75 / 37.5 without it: no consistent effect beside the seed's."""
+    wm_drop: float = 0.0
+    """Modality dropout: the probability that a training chunk's D_t is hidden from the expert (all its
+    tokens masked), so the expert also learns to act from U_t alone and cannot lean on the frozen
+    world model's features for what the VLM's tokens show. Never applied outside training."""
+    wm_norm: bool = False
+    """LayerNorm over D_t before its projection. The LAC-WM's features are its residual stream after
+    the second-to-last block, with no final norm, so their scale is the world model's, not U_t's (which
+    the VLM normalises): without it the frozen features can dominate the context's keys and values."""
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
+        if not 0.0 <= self.wm_drop < 1.0:
+            raise ValueError(f"expert: wm_drop must be in [0, 1), got {self.wm_drop}")
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,10 @@ class ActionExpert(nn.Module):
         self.config = config
         d = config.dim
         self.u_proj = nn.Linear(vlm_dim, d)
-        self.d_proj = nn.Linear(wm_dim, d) if wm_dim is not None else None
+        self.d_proj: nn.Module | None = None
+        if wm_dim is not None:
+            linear = nn.Linear(wm_dim, d)
+            self.d_proj = nn.Sequential(nn.LayerNorm(wm_dim), linear) if config.wm_norm else linear
         self.source_emb = nn.Parameter(torch.randn(3, d) * 0.02)  # U_t, D_t, state
         self.state_in = nn.Linear(2 * CANONICAL_DIM, d)
         self.object_in = nn.Linear(3, d) if config.object_token else None

@@ -348,6 +348,9 @@ class VLWAPolicy:
                 D, D_valid = sub.wm_features, sub.wm_valid
             else:
                 D, D_valid = self._wm_features(sub.obs)
+            drop = cfg.expert.wm_drop
+            if D_valid is not None and drop > 0 and self.model.training:
+                D_valid = D_valid & (torch.rand(len(rows), generator=generator) >= drop)[:, None]
             ctx = self.model.expert.context(
                 U[rows], U_valid[rows], state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid,
                 offset=self.model.object_token(U[rows], U_valid[rows]),

@@ -82,3 +82,23 @@ def test_without_world_model_and_loss_gradient_mask() -> None:
     grad = expert.out.weight.grad
     assert grad is not None
     assert grad[:54].abs().sum() == 0 and grad[68:].abs().sum() == 0 and grad[54:68].abs().sum() > 0
+
+
+def test_wm_norm_makes_the_expert_blind_to_the_world_models_feature_scale() -> None:
+    """With `wm_norm` each D_t token is normalised before its projection: a per-token rescaling and
+    shift of the frozen features (a world model whose residual stream grew) changes no chunk."""
+    torch.manual_seed(0)
+    expert = ActionExpert(ExpertConfig(layers=2, wm_norm=True), vlm_dim=128, wm_dim=96).eval()
+    inp = _inputs()
+    scaled = dict(inp, D=inp["D"] * 25.0 + 3.0)
+    noise = torch.randn(2, 16, 130)
+    with torch.no_grad():
+        a = expert.sample(expert.context(**inp), noise, steps=3)
+        b = expert.sample(expert.context(**scaled), noise, steps=3)
+    assert torch.allclose(a, b, atol=1e-4)
+    torch.manual_seed(0)
+    plain = ActionExpert(ExpertConfig(layers=2), vlm_dim=128, wm_dim=96).eval()
+    with torch.no_grad():
+        c = plain.sample(plain.context(**inp), noise, steps=3)
+        d = plain.sample(plain.context(**scaled), noise, steps=3)
+    assert not torch.allclose(c, d, atol=1e-2)  # without it the same change moves the chunk

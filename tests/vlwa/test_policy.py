@@ -280,3 +280,21 @@ def test_object_token_feeds_the_heads_prediction_to_the_expert(random_views, ran
     assert not np.allclose(p.act(views, INSTRUCTION, state, "arm7", generator=_gen()).canonical, before)
     with pytest.raises(ValueError, match="object_token"):
         PolicyConfig(wm=None, expert=config.expert)
+
+
+def test_wm_drop_hides_d_t_from_the_expert_in_training_only(random_views, random_state, rng) -> None:
+    config = PolicyConfig()
+    config = dataclasses.replace(config, expert=dataclasses.replace(config.expert, wm_drop=0.99))
+    p = VLWAPolicy.random_init(config, seed=0)
+    batch = p.precompute_wm_features(p.prepare(_train_samples(p, rng, random_views, random_state)))
+    other = dataclasses.replace(batch, wm_features=torch.randn(batch.wm_features.shape, generator=_gen(3)))
+
+    def fm(b) -> float:
+        return p.loss(b, generator=_gen())[1]["fm"]
+
+    p.model.train()
+    assert fm(batch) == fm(other)  # (seeded) every chunk's D_t hidden: the features change nothing
+    p.model.eval()
+    assert fm(batch) != fm(other)  # outside training the expert always reads D_t
+    with pytest.raises(ValueError, match="wm_drop"):
+        dataclasses.replace(config.expert, wm_drop=1.0)
