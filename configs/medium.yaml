@@ -36,6 +36,10 @@
 # 2026-12-15, later (docs/results/training_probes_v12.md): that variant's stage 1 measured with benchmarks/stage1.py:
 #   LAM gap 0.53 over all sources (target <= 0.5; arm7 0.50), probe R^2 0.73, LAC-WM lower with the latent, so LAM 6000
 #   stays the default and the within-budget variant stays an override.
+# 2026-12-23 (docs/results/training_probes_v14.md): modality dropout on D_t. The within-budget overrides plus
+#   `--set model.policy.expert.wm_norm=true --set model.policy.expert.wm_drop=0.5 --set stage3.fast_fraction=0.25`
+#   (stages 2 and 3 both need the model flags): seed 0, seen PnP-Easy 80.0 / seen average 50.8 at 8000 stage-3
+#   steps in 64.5 CPU-minutes (59.0 with stage 1's less loaded v13 figure); 88.75 / 53.2 at 10000 steps.
 name: medium
 seed: 0
 run_dir: runs/medium
