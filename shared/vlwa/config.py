@@ -239,7 +239,8 @@ class ExpertConfig:
     wm_norm: bool = False
     """LayerNorm over D_t before its projection. The LAC-WM's features are its residual stream after
     the second-to-last block, with no final norm, so their scale is the world model's, not U_t's (which
-    the VLM normalises): without it the frozen features can dominate the context's keys and values."""
+    the VLM normalises). Measured on the medium recipe: D_t's RMS 1.87 against U_t's 1.00, and alone it
+    changed little (seen PnP-Easy 67.5 against 66.25; docs/results/training_probes_v14.md)."""
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
