@@ -296,6 +296,15 @@ def to_dict(config: Any) -> dict[str, Any]:
     return dataclasses.asdict(config)
 
 
+def differences(a: Any, b: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """Every leaf where two configs (dataclasses or their `to_dict`) differ: (dotted path, a's value, b's)."""
+    a = to_dict(a) if dataclasses.is_dataclass(a) else a
+    b = to_dict(b) if dataclasses.is_dataclass(b) else b
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for key in sorted(set(a) | set(b)) for d in differences(a.get(key), b.get(key), f"{prefix}{key}.")]
+    return [] if a == b else [(prefix.rstrip("."), a, b)]
+
+
 def from_dict(cls: type[C], data: dict[str, Any]) -> C:
     """Inverse of `to_dict`; unknown or missing fields raise ValueError naming them."""
     if not isinstance(data, dict):

@@ -4,6 +4,7 @@ outer loop's finetune/evaluate adapters."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from services.central_learner import ablations, evaluate, train
 from services.central_learner.dataset import SampleRef, TrainingSet
 from services.central_learner.evaluation.outer import HarnessEvaluate
 from services.central_learner.training.finetune import Stage3Finetune
-from services.central_learner.training.recipe import OptimConfig
+from services.central_learner.training.recipe import OptimConfig, RecipeError
 from shared.recording import episode_files
 from shared.schemas.manifest import DataSummary
 from shared.vlwa import VLWAPolicy
@@ -55,6 +56,18 @@ def test_a_finished_stage_resumes_without_training(trained: Path) -> None:
     assert result["stage3"]["metrics"]["fm"] > 0
     assert (trained / "stage3" / "train_state" / "state.safetensors").read_bytes() == before
     assert json.loads((trained / "stage3" / "manifest.json").read_text())["resumed_from_step"] == 3
+
+
+def test_stage3_refuses_a_model_setting_stage2_was_not_trained_with(trained: Path, tmp_path: Path) -> None:
+    """Stage 3 continues the stage-2 network: a model flag given to stage 3 alone must not be silently dropped."""
+    for stage in ("stage1", "stage2"):
+        shutil.copytree(trained / stage, tmp_path / stage)
+    args = ["stage3", "--config", str(trained.parent / "tiny.yaml"), "--out", str(tmp_path), "--no-progress"]
+    with pytest.raises(RecipeError, match=r"model\.policy\.expert\.wm_drop: 0\.0 there, 0\.5 here"):
+        train.main([*args, "--set", "model.policy.expert.wm_drop=0.5"])
+    assert not (tmp_path / "stage3" / "init").exists()
+    train.main([*args, "--set", "stage3.optim.steps=1"])  # a stage (not model) setting is stage 3's own
+    assert json.loads((tmp_path / "stage3" / "manifest.json").read_text())["steps"] == 1
 
 
 def test_a_rerun_stage1_keeps_its_components_seconds(trained: Path) -> None:

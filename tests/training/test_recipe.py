@@ -12,7 +12,7 @@ from tests.training.conftest import tiny_recipe, write_recipe
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("name", ["quick.yaml", "medium.yaml", "full.yaml"])
+@pytest.mark.parametrize("name", ["quick.yaml", "medium.yaml", "full.yaml", "fit.yaml"])
 def test_shipped_recipes_validate(name: str) -> None:
     recipe = load_recipe(CONFIGS / name)
     ae, lam, wm, policy = model_configs(recipe)
@@ -36,3 +36,31 @@ def test_overrides_and_errors(tmp_path: Path) -> None:
     with pytest.raises(RecipeError, match="stage1 is required"):
         load_recipe(path, ["stage1=null"])
     assert model_configs(load_recipe(path, ["stage1=null", "model.wm=null"]))[2] is None
+
+
+def test_a_base_recipe_lies_underneath(tmp_path: Path) -> None:
+    write_recipe(tmp_path / "base.yaml", tiny_recipe(tmp_path / "data", tmp_path / "run"))
+    (tmp_path / "top.yaml").write_text(
+        "base: base.yaml\nname: top\nstage3: {optim: {steps: 9}}\nmodel: {policy: {expert: {wm_drop: 0.5}}}\n"
+    )
+    base, top = load_recipe(tmp_path / "base.yaml"), load_recipe(tmp_path / "top.yaml")
+    assert top.name == "top" and top.stage3.optim.steps == 9
+    assert top.stage3.optim.batch_size == base.stage3.optim.batch_size  # merged, not replaced
+    policy = model_configs(top)[3]
+    assert policy.expert.wm_drop == 0.5 and policy.expert.dim == model_configs(base)[3].expert.dim
+    assert top.stage2 == base.stage2 and top.data == base.data
+    (tmp_path / "loop.yaml").write_text("base: loop.yaml\nname: loop\n")
+    with pytest.raises(RecipeError, match="leads back to itself"):
+        load_recipe(tmp_path / "loop.yaml")
+    (tmp_path / "missing.yaml").write_text("base: nowhere.yaml\nname: m\n")
+    with pytest.raises(RecipeError, match=r"nowhere\.yaml: no such file"):
+        load_recipe(tmp_path / "missing.yaml")
+
+
+def test_the_fit_recipe_is_medium_with_the_measured_overrides() -> None:
+    medium, fit = load_recipe(CONFIGS / "medium.yaml"), load_recipe(CONFIGS / "fit.yaml")
+    overridden = load_recipe(CONFIGS / "medium.yaml", [
+        "name=fit", "run_dir=runs/fit", "stage1.lam.steps=2500", "stage3.optim.steps=8000",
+        "stage3.fast_fraction=0.25", "model.policy.expert.wm_norm=true", "model.policy.expert.wm_drop=0.5",
+    ])  # fmt: skip
+    assert fit == overridden != medium

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from shared.vlwa.config import ExpertConfig, FASTConfig, PolicyConfig, WMConfig, from_dict, to_dict
+from shared.vlwa.config import ExpertConfig, FASTConfig, PolicyConfig, WMConfig, differences, from_dict, to_dict
 
 
 @pytest.mark.parametrize(
@@ -46,3 +46,14 @@ def test_frozen_and_strict() -> None:
 def test_an_unknown_tau_schedule_is_refused_when_the_config_is_built(config: type) -> None:
     with pytest.raises(ValueError, match="tau_schedule"):
         config(tau_schedule="cosine")
+
+
+def test_differences_names_every_changed_leaf_and_nothing_else() -> None:
+    base = PolicyConfig()
+    expert = dataclasses.replace(base.expert, wm_drop=0.5, layers=base.expert.layers + 1)
+    changed = dataclasses.replace(base, expert=expert)
+    assert differences(base, base) == []
+    assert differences(base, changed) == [
+        ("expert.layers", base.expert.layers, base.expert.layers + 1),
+        ("expert.wm_drop", 0.0, 0.5),
+    ]

@@ -29,11 +29,18 @@ from services.central_learner.training.curves import plot_curves
 from services.central_learner.training.episodes import data_hash, select_episodes
 from services.central_learner.training.loop import LoopResult, TrainLoop, summary
 from services.central_learner.training.policy_data import Collected, collect, fresh_policy, thin_fast, to_batch
-from services.central_learner.training.recipe import OptimConfig, PolicyStageRecipe, Recipe, model_configs
+from services.central_learner.training.recipe import (
+    OptimConfig,
+    PolicyStageRecipe,
+    Recipe,
+    RecipeError,
+    model_configs,
+)
 from services.central_learner.training.stage1 import TEXT_TOKENIZER
 from shared.vlwa import PolicyBatch, PolicyInfo, VLWAPolicy
 from shared.vlwa.action_space import ActionSpace
 from shared.vlwa.checkpoint import load_component
+from shared.vlwa.config import PolicyConfig, differences, to_dict
 from shared.vlwa.text import TextTokenizer
 
 Stage = Literal["stage2", "stage3"]
@@ -93,6 +100,18 @@ def _initial_policy(recipe: Recipe, stage: Stage, run_dir: Path, data: Collected
     return fresh_policy(config, data, wm=wm, seed=recipe.seed, version=f"{recipe.name}/{stage}-init", text=text)
 
 
+def _check_same_model(config: PolicyConfig, start: Path) -> None:
+    """A stage continues the network in `start` (its own init or the stage-2 policy), so a model setting that
+    differs from it would be silently ignored: refuse, naming every such field."""
+    diffs = differences(VLWAPolicy.load(start).config, config)
+    if diffs:
+        listed = "; ".join(f"model.policy.{path}: {old!r} there, {new!r} here" for path, old, new in diffs)
+        raise RecipeError(
+            f"this stage continues the policy in {start}, whose model differs from the recipe's ({listed}): "
+            "give it the model settings that policy was trained with"
+        )
+
+
 def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool = True) -> dict[str, Any]:
     """Train one stage end to end (resuming where a previous run stopped); returns its manifest."""
     cfg: PolicyStageRecipe | None = getattr(recipe, stage)
@@ -104,13 +123,15 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
     refs = select_episodes(recipe.data, cfg.data)
     init_dir = out / "init"
     _, _, _, config = model_configs(recipe)
-    space_name = config.action_space
-    if (init_dir / "manifest.json").is_file():
-        space_name = VLWAPolicy.load(init_dir).config.action_space
+    parent = policy_dir(run_dir, "stage2") if stage == "stage3" and recipe.stage2 is not None else None
+    for start in (init_dir, parent):
+        if start is not None and (start / "manifest.json").is_file():
+            _check_same_model(config, start)
+            break
     horizon, image_size = config.expert.horizon, config.vlm.vision.image_size
     data = collect(
         refs,
-        ActionSpace(space_name),
+        ActionSpace(config.action_space),
         horizon=horizon,
         image_size=image_size,
         stride=cfg.data.step_stride,
@@ -148,7 +169,7 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
     manifest = {
         "stage": stage,
         "recipe": recipe.name,
-        "config": {"stage": cfg.model_dump(mode="json"), "policy": json.loads(json.dumps(_config_dict(policy)))},
+        "config": {"stage": cfg.model_dump(mode="json"), "policy": json.loads(json.dumps(to_dict(policy.config)))},
         "data_manifest_hash": digest,
         "data": summary_data,
         "metrics": summary(result.history),
@@ -167,9 +188,3 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
     return manifest
-
-
-def _config_dict(policy: VLWAPolicy) -> dict[str, Any]:
-    from shared.vlwa.config import to_dict
-
-    return to_dict(policy.config)

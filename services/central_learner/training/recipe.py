@@ -149,17 +149,40 @@ class RecipeError(ValueError):
 def load_recipe(path: Path, overrides: list[str] | None = None) -> Recipe:
     """Read a YAML recipe; `overrides` are ``dotted.key=value`` strings (value parsed as YAML)."""
     path = Path(path)
-    if not path.is_file():
-        raise RecipeError(f"recipe {path}: no such file")
-    data = yaml.safe_load(path.read_text())
-    if not isinstance(data, dict):
-        raise RecipeError(f"recipe {path}: expected a mapping at the top level")
+    data = _read(path, ())
     for item in overrides or []:
         set_dotted(data, item)
     try:
         return Recipe.model_validate(data)
     except ValidationError as e:
         raise RecipeError(f"recipe {path}: {e}") from None
+
+
+def _read(path: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """A recipe file with its `base` (a recipe path relative to it) laid underneath: mappings merge key by
+    key, anything else in this file replaces the base's value. One recipe can then name only what it changes."""
+    if not path.is_file():
+        raise RecipeError(f"recipe {path}: no such file")
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise RecipeError(f"recipe {path}: expected a mapping at the top level")
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise RecipeError(f"recipe {path}: base must be a recipe path, got {base!r}")
+    parent = (path.parent / base).resolve()
+    if parent in chain or parent == path.resolve():
+        raise RecipeError(f"recipe {path}: base {base!r} leads back to itself")
+    return _overlay(_read(parent, (*chain, path.resolve())), data)
+
+
+def _overlay(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _overlay(out[key], value) if both else value
+    return out
 
 
 def set_dotted(data: dict[str, Any], item: str) -> None:
