@@ -1,5 +1,6 @@
 # Issue 6's within-budget recipe: medium.yaml (data, networks) with the settings measured to fit stages 1-3
-# in about 60 CPU-minutes (docs/results/training_probes_v14.md, seed 0: seen PnP-Easy 80.0, seen average 50.8):
+# in about 60 CPU-minutes on v14's host (docs/results/training_probes_v14.md, seed 0: seen PnP-Easy 80.0, seen
+# average 50.8; v15 reproduced those scores exactly, and measured 82.6 CPU-minutes on a slower, loaded host):
 # a shorter LAM (2500 steps instead of 6000, which still serves stage 2-3), 8000 stage-3 steps, modality
 # dropout and a LayerNorm on the world model's tokens D_t, and the FAST head on a quarter of stage 3's samples
 # (it costs a quarter of each step). medium.yaml stays as it was so its measured commands keep their meaning.

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -104,6 +103,19 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "seeds": [int(r["recipe"]["seed"]) for r in rows],
         "per_seed": {str(r["recipe"]["seed"]): r["scores"] for r in rows},
     }
+
+
+def training_seconds(run_dir: Path, stages: Sequence[str]) -> dict[str, Any]:
+    """The variant's training cost from its stage manifests, which count work done before a resume (this
+    process's clock would not) and a stage 1 shared with the full model (the variant's recipe pays for it)."""
+    cpu, wall = {}, {}
+    for stage in stages:
+        s = json.loads((run_dir / stage / "manifest.json").read_text())["seconds"]
+        if stage == "stage1":
+            cpu[stage], wall[stage] = s["cpu"], s["wall"]
+        else:
+            cpu[stage], wall[stage] = s["prepare_cpu"] + s["train_cpu"], s["prepare_wall"] + s["train_wall"]
+    return {"train_cpu_s": sum(cpu.values()), "train_wall_s": sum(wall.values()), "stage_cpu_s": cpu}
 
 
 def check_same_setup(row_file: Path, setup: dict[str, Any]) -> None:
@@ -185,12 +197,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             continue
         run_dir.mkdir(parents=True, exist_ok=True)
         share_stage1(variant, row_dir(out, "full", seed, base.seed), run_dir)
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        for stage in stages_of(recipe, "all"):
+        stages = stages_of(recipe, "all")
+        for stage in stages:
             if stage == "stage1" and (run_dir / "stage1" / "manifest.json").is_file():
                 continue
             run(stage, recipe, run_dir, not a.no_progress)
-        train_wall, train_cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         policy = VLWAPolicy.load(policy_dir(run_dir, "stage3"))
         config = HarnessConfig(
             splits=tuple(evaluation["splits"]),
@@ -202,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             progress=not a.no_progress,
         )
         rep = run_benchmark(PolicyController(policy), config, run_dir / "eval", variant, version=policy.info.version)
-        seconds = {"train_wall_s": train_wall, "train_cpu_s": train_cpu, "eval_wall_s": rep["seconds"]["wall"]}
+        seconds = {**training_seconds(run_dir, stages), "eval_wall_s": rep["seconds"]["wall"]}
         row = {"scores": rep["headline"], "seconds": seconds, **setup}
         (run_dir / ROW_FILE).write_text(json.dumps(row, indent=1))
         print(json.dumps({f"{variant} seed {seed}": rep["headline"]}, indent=1), flush=True)

@@ -110,6 +110,13 @@ def test_ablations_cli(episodes_dir: Path, tmp_path: Path) -> None:
     assert std is not None and not std.latent_conditioning
     assert not (tmp_path / "abl" / "standard_wm" / "stage1" / "lam").exists()
     assert "without explicit alignment" in (tmp_path / "abl" / "ablation.md").read_text()
+    # Each row's training cost is its stages' manifests: no_explicit pays for the stage 1 it shares.
+    shared = json.loads((tmp_path / "abl" / "full" / "stage1" / "manifest.json").read_text())["seconds"]["cpu"]
+    for variant, stages in {"no_wm": ["stage2", "stage3"], "no_explicit": ["stage1", "stage2", "stage3"]}.items():
+        (cost,) = table["seconds"][variant]
+        assert list(cost["stage_cpu_s"]) == stages
+        assert cost["train_cpu_s"] == pytest.approx(sum(cost["stage_cpu_s"].values()))
+    assert table["seconds"]["no_explicit"][0]["stage_cpu_s"]["stage1"] == pytest.approx(shared)
     # A finished row is not reused for another evaluation (or recipe): the rerun stops, naming what changed.
     with pytest.raises(SystemExit, match="another evaluation"):
         ablations.main([*args[:4], "--trials", "2", *args[6:]])
