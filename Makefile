@@ -35,8 +35,8 @@ format: $(STAMP)
 	$(PY) -m ruff format .
 
 # The benchmarks that need nothing but this checkout; inner_loop.py and sync_stability.py take a trained
-# checkpoint (`make up` leaves one in var/checkpoints/starter), stage1.py trains (see docs/training.md), and
-# `make experiment` runs the RL comparison.
+# checkpoint (`make up` leaves one in var/checkpoints/starter), stage1.py trains (see docs/training.md),
+# policy_train_step.py reads a recipe's episodes (`train data` first), and `make experiment` runs the RL comparison.
 BENCHES ?= policy_forward sim_throughput curation_screen act_latency act_load weight_sync rollout_recovery
 
 bench: $(STAMP)
