@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 import torch
+from policy_forward import matmul_gflops
 
 from services.central_learner.training.augment import random_shift
 from services.central_learner.training.episodes import select_episodes
@@ -36,18 +37,6 @@ from shared.vlwa.action_space import ActionSpace
 from shared.vlwa.wm import LACWM
 
 Stage = Literal["stage2", "stage3"]
-
-
-def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    for _ in range(3):
-        a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2 * n**3 / float(np.median(times)) / 1e9
 
 
 def without(batch: PolicyBatch, term: str) -> PolicyBatch:
@@ -125,7 +114,7 @@ def main() -> None:
     stepper = Stepper(policy, cfg.optim.grad_clip, cfg.optim.lr, cfg.optim.weight_decay)
     print(
         f"torch {torch.__version__}, threads {torch.get_num_threads()}, cpus {os.cpu_count()}, "
-        f"load average {os.getloadavg()[0]:.2f}, matmul {matmul_gflops():.1f} GFLOP/s (1024^3)"
+        f"load average {os.getloadavg()[0]:.2f}, matmul {matmul_gflops(1024, 1024, 1024, 20):.1f} GFLOP/s (1024^3)"
     )
     kinds = {k: int(getattr(batch, k).sum()) for k in ("has_action", "has_fast", "has_vqa", "has_object")}
     print(
