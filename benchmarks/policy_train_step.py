@@ -5,9 +5,9 @@
 Prints the machine's matmul throughput (one thread), the median process time of a whole step (loss,
 backward, gradient clipping, AdamW, as `TrainLoop` runs it) on mini-batches drawn as the stage draws them,
 the marginal cost of each loss term (the step without it, subtracted from the whole step), the VLM's
-forward and backward alone, the optimiser's share, and what the stage's steps then cost here. The
-60-CPU-minute budget of issue 6 is a property of the host as much as of the recipe (v14's host and v15's
-differ by a quarter per step): this prints the figures that tell two hosts apart.
+forward and backward alone and its vision encoder's, the optimiser's share, and what the stage's steps
+then cost here. The 60-CPU-minute budget of issue 6 is a property of the host as much as of the recipe
+(v14's host and v15's differ by a quarter per step): this prints the figures that tell two hosts apart.
 
 Needs the recipe's data (`train data --config ...`); reads every `--every`-th episode of the stage's
 selection, so the mix of chunk and VQA samples is the stage's own. The networks are freshly initialised
@@ -28,9 +28,9 @@ import numpy as np
 import torch
 from policy_forward import matmul_gflops
 
-from services.central_learner.training.augment import random_shift
 from services.central_learner.training.episodes import select_episodes
 from services.central_learner.training.policy_data import collect, fresh_policy, thin_fast, to_batch
+from services.central_learner.training.policy_stage import draw
 from services.central_learner.training.recipe import load_recipe, model_configs
 from shared.vlwa import PolicyBatch, VLWAPolicy
 from shared.vlwa.action_space import ActionSpace
@@ -74,6 +74,10 @@ class Stepper:
 
     def policy_loss(self, batch: PolicyBatch) -> torch.Tensor:
         return self.policy.loss(batch, self.generator)[0]
+
+    def vision_only(self, batch: PolicyBatch) -> torch.Tensor:
+        tokens, valid = self.policy.model.vlm.vision(batch.obs.images, batch.obs.present)
+        return (tokens.square().mean(-1) * valid).sum() / valid.sum()
 
     def vlm_only(self, batch: PolicyBatch) -> torch.Tensor:
         U, valid = self.policy.model.vlm(batch.obs)
@@ -122,14 +126,13 @@ def main() -> None:
         f"(every {a.every}th), " + ", ".join(f"{k} {v}" for k, v in kinds.items())
     )
 
-    def measure(loss_fn: Callable[[PolicyBatch], torch.Tensor], edit: Callable[[PolicyBatch], PolicyBatch]) -> dict:
+    Edit = Callable[[PolicyBatch], PolicyBatch]
+
+    def measure(loss_fn: Callable[[PolicyBatch], torch.Tensor], edit: Edit) -> dict[str, float]:
         rng = np.random.default_rng(0)  # every measurement draws the same mini-batches
         whole, optim = [], []
         for i in range(3 + a.steps):
-            sub = batch[torch.from_numpy(rng.integers(len(batch), size=cfg.optim.batch_size))]
-            if cfg.shift_augment:
-                images = random_shift(sub.obs.images, cfg.shift_augment, rng)
-                sub = dataclasses.replace(sub, obs=dataclasses.replace(sub.obs, images=images))
+            sub = draw(batch, cfg.optim.batch_size, cfg.shift_augment, rng)
             w, o = stepper.step(loss_fn, edit(sub))
             if i >= 3:
                 whole.append(w)
@@ -149,6 +152,8 @@ def main() -> None:
         print(f"  {term}: {extra:+.1f} ms (the step without it: {rest['median'] * ms:.1f})")
     vlm = measure(stepper.vlm_only, lambda b: b)
     print(f"  the VLM's forward and backward alone (with clip + AdamW): {vlm['median'] * ms:.1f} ms")
+    vision = measure(stepper.vision_only, lambda b: b)
+    print(f"  of which the vision encoder (conv stem, tokens; with clip + AdamW): {vision['median'] * ms:.1f} ms")
     total = cfg.optim.steps * full["median"]
     print(
         f"{cfg.optim.steps} steps of {stage}: {total:.0f} CPU-s ({total / 60:.1f} min) at this median, "

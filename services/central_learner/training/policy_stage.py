@@ -54,6 +54,15 @@ def policy_dir(run_dir: Path, stage: Stage) -> Path:
     return stage_dir(run_dir, stage) / "policy"
 
 
+def draw(batch: PolicyBatch, size: int, shift: int, rng: np.random.Generator) -> PolicyBatch:
+    """One mini-batch as stages 2-3 draw it: `size` samples uniformly with replacement, every view shifted
+    at random by up to `shift` pixels."""
+    sub = batch[torch.from_numpy(rng.integers(len(batch), size=size))]
+    if not shift:
+        return sub
+    return dataclasses.replace(sub, obs=dataclasses.replace(sub.obs, images=random_shift(sub.obs.images, shift, rng)))
+
+
 def train_policy(
     policy: VLWAPolicy,
     batch: PolicyBatch,
@@ -69,12 +78,7 @@ def train_policy(
     shifted at random by up to `shift` pixels."""
 
     def step(rng: np.random.Generator, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        sub = batch[torch.from_numpy(rng.integers(len(batch), size=optim.batch_size))]
-        if shift:
-            sub = dataclasses.replace(
-                sub, obs=dataclasses.replace(sub.obs, images=random_shift(sub.obs.images, shift, rng))
-            )
-        return policy.loss(sub, generator)
+        return policy.loss(draw(batch, optim.batch_size, shift, rng), generator)
 
     loop = TrainLoop(name, {"policy": policy.model}, policy.trainable_parameters(), optim, state_dir, seed, progress)
     result = loop.run(step)
