@@ -12,7 +12,7 @@ from tests.training.conftest import tiny_recipe, write_recipe
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("name", ["quick.yaml", "medium.yaml", "full.yaml", "fit.yaml"])
+@pytest.mark.parametrize("name", ["quick.yaml", "medium.yaml", "full.yaml", "fit.yaml", "fit_more.yaml"])
 def test_shipped_recipes_validate(name: str) -> None:
     recipe = load_recipe(CONFIGS / name)
     ae, lam, wm, policy = model_configs(recipe)
@@ -64,3 +64,17 @@ def test_the_fit_recipe_is_medium_with_the_measured_overrides() -> None:
         "stage3.fast_fraction=0.25", "model.policy.expert.wm_norm=true", "model.policy.expert.wm_drop=0.5",
     ])  # fmt: skip
     assert fit == overridden != medium
+
+
+def test_fit_more_is_fit_with_more_stage3_demos_and_steps() -> None:
+    fit, more = load_recipe(CONFIGS / "fit.yaml"), load_recipe(CONFIGS / "fit_more.yaml")
+    assert (more.stage1, more.stage2, more.model) == (fit.stage1, fit.stage2, fit.model)
+    assert more.stage3.optim.steps == 2 * fit.stage3.optim.steps
+    assert more.stage3.model_copy(update={"optim": fit.stage3.optim}) == fit.stage3
+    added = [d for d in more.data.dirs if d not in fit.data.dirs]
+    assert len(added) == 1 and set(fit.data.dirs) < set(more.data.dirs)
+    # Stages 1-2 keep the first episodes per (source, task) by path: the added directory must sort
+    # after every directory of the same source, or they would read other episodes than fit.yaml's.
+    assert all(str(added[0]) > str(d) for d in fit.data.dirs if "arm7" in str(d))
+    (job,) = [j for j in more.data.generate if Path(j.out) == added[0]]
+    assert job.source == "arm7" and job.seed not in {j.seed for j in fit.data.generate}
