@@ -78,3 +78,4 @@ def test_fit_more_is_fit_with_more_stage3_demos_and_steps() -> None:
     assert all(str(added[0]) > str(d) for d in fit.data.dirs if "arm7" in str(d))
     (job,) = [j for j in more.data.generate if Path(j.out) == added[0]]
     assert job.source == "arm7" and job.seed not in {j.seed for j in fit.data.generate}
+    assert [j for j in more.data.generate if j != job] == list(fit.data.generate)
