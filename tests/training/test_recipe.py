@@ -73,9 +73,10 @@ def test_fit_more_is_fit_with_more_stage3_demos_and_steps() -> None:
     assert more.stage3.model_copy(update={"optim": fit.stage3.optim}) == fit.stage3
     added = [d for d in more.data.dirs if d not in fit.data.dirs]
     assert len(added) == 1 and set(fit.data.dirs) < set(more.data.dirs)
-    # Stages 1-2 keep the first episodes per (source, task) by path: the added directory must sort
-    # after every directory of the same source, or they would read other episodes than fit.yaml's.
-    assert all(str(added[0]) > str(d) for d in fit.data.dirs if "arm7" in str(d))
     (job,) = [j for j in more.data.generate if Path(j.out) == added[0]]
     assert job.source == "arm7" and job.seed not in {j.seed for j in fit.data.generate}
+    # Stages 1-2 keep the first episodes per (source, task) by file path: every file of the added
+    # directory must sort after those of the same source's directories, or they would read other episodes.
+    same_source = [Path(j.out) for j in fit.data.generate if j.source == job.source]
+    assert all(f"{added[0]}/" > f"{d}/" for d in same_source)
     assert [j for j in more.data.generate if j != job] == list(fit.data.generate)
