@@ -7,6 +7,7 @@
 #   python -m services.central_learner.train data --config configs/fit_more.yaml   # 1160 episodes
 #   python -m services.central_learner.train all --config configs/fit_more.yaml
 #   python -m services.central_learner.evaluate --checkpoint runs/fit_more/stage3/policy --split seen --trials 50
+#   python -m services.central_learner.ablations --config configs/fit_more.yaml --splits seen stg ocag big   # the table, training_probes_v19.md
 base: fit.yaml
 name: fit_more
 run_dir: runs/fit_more
