@@ -1,6 +1,6 @@
 # fit.yaml with twice the noisy arm7 demonstrations (a second 100 per seen task, seed 12) and 16000
-# stage-3 steps instead of 8000 (docs/results/training_probes_v18.md). It fits 60 CPU-minutes only on a
-# host like v17's and v18's (AMD Zen 5, AVX-512: a stage-3 step ~0.16 CPU-s); on the AVX2 hosts of
+# stage-3 steps instead of 8000 (docs/results/training_probes_v18.md). It fits 60 CPU-minutes (57.0-59.4
+# in v18-v19) only on a host like v17's to v19's (AMD Zen 5, AVX-512: a stage-3 step ~0.16 CPU-s); on the AVX2 hosts of
 # v14-v16 a step costs about twice that, and fit.yaml is the recipe that fits there.
 # The extra directory sorts after data/medium/arm7, so stages 1-2 (40 episodes per source and task,
 # sorted by path) read the same episodes as fit.yaml; only stage 3 sees the extra ones.
