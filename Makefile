@@ -34,10 +34,12 @@ format: $(STAMP)
 	$(PY) -m ruff check --fix .
 	$(PY) -m ruff format .
 
-# The benchmarks that need nothing but this checkout; inner_loop.py and sync_stability.py take a trained
-# checkpoint (`make up` leaves one in var/checkpoints/starter), stage1.py trains (see docs/training.md),
-# policy_train_step.py reads a recipe's episodes (`train data` first), and `make experiment` runs the RL comparison.
+# The benchmarks that need nothing but this checkout. DATA_BENCHES need data and are not run by default:
+# stage1.py trains (see docs/training.md), policy_train_step.py reads a recipe's episodes (`train data` first);
+# run them with `make bench BENCHES='$(DATA_BENCHES)'`. The experiments (experiments/README.md) take a trained
+# checkpoint (`make up` leaves one in var/checkpoints/starter), and `make experiment` runs the RL comparison.
 BENCHES ?= policy_forward sim_throughput curation_screen act_latency act_load weight_sync rollout_recovery
+DATA_BENCHES ?= stage1 policy_train_step
 
 bench: $(STAMP)
 	@for name in $(BENCHES); do echo "== benchmarks/$$name.py"; $(PY) benchmarks/$$name.py || exit 1; done

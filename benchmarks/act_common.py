@@ -21,14 +21,14 @@ import httpx
 import numpy as np
 
 from deploy.zenoh_router import open_router
-from shared.artifacts import bundle
-from shared.embodiments import get_embodiment
-from shared.inference_client import AsyncInferenceClient, build_request
-from shared.schemas.act import ActRequest
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
+from shared.core.embodiments import get_embodiment
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
 from shared.vlwa import VLWAPolicy
+from shared.weights.artifacts import bundle
+from shared.wire.inference_client import AsyncInferenceClient, build_request
+from shared.wire.schemas.act import ActRequest
 
 KEY = "benchmark-manifest-key"
 ADMIN_TOKEN = "benchmark-admin-token"

@@ -2,7 +2,7 @@
 
 Starts a Zenoh router, a redis-server, the central learner's weights service and `python -m services.inference`
 (random init, default settings), the services as child processes; this process is the load (closed-loop clients of
-`shared.inference_client.AsyncInferenceClient`, msgpack, 64x64 raw views, arm7). Then:
+`shared.wire.inference_client.AsyncInferenceClient`, msgpack, 64x64 raw views, arm7). Then:
 
 1. floor: `VLWAPolicy.act_batch` on one request in this process (same architecture), median of many, and
    at batch 8 and 16 (what batching can gain with this policy on this machine, whatever the server does);

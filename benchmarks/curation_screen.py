@@ -1,6 +1,6 @@
 """Curation benchmark: validity screen precision/recall per corruption kind, near-duplicate removal.
 
-Generates a corpus with the sim_env generator (`services.sim_env.generate`): several (source, task)
+Generates a corpus with the sim_env generator (`shared.sim.generate`): several (source, task)
 groups, every corruption kind injected at a known per-episode rate, and near-duplicates of some clean
 episodes (the same scene, seed and task re-demonstrated by the expert with a little noise: end poses
 within a few millimetres, speed within a few per cent). Then runs the whole curation pipeline
@@ -30,10 +30,10 @@ import numpy as np
 
 from services.central_learner.curation.manifest import DatasetManifest, EpisodeRecord, Reason
 from services.central_learner.curation.pipeline import curate
-from services.sim_env import make_env
-from services.sim_env.corruption import GROUND_TRUTH_KEY, KINDS, CorruptionSpec, assign
-from services.sim_env.generate import GenerateConfig, episode_path, generate, rollout, write
 from shared.recording import read_episode
+from shared.sim import make_env
+from shared.sim.corruption import GROUND_TRUTH_KEY, KINDS, CorruptionSpec, assign
+from shared.sim.generate import GenerateConfig, episode_path, generate, rollout, write
 
 GROUPS = (("arm7", "cube_in_bin"), ("arm7", "peg_in_hole"), ("biarm", "block_on_mat"), ("human", "cube_in_bin"))
 KIND_TO_REASON: dict[str, Reason] = {

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.vlwa import ActRequest, PolicyConfig, VLWAPolicy
 
 TARGET_MS = 15.0

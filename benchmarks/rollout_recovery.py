@@ -25,14 +25,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.transition import Transition
-from shared.settings import ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.stack import start_inference, start_router
-from shared.transport import Subscription, open_session
+from deploy.zenoh_router import start_router
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.testing.stack import start_inference
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.transition import Transition
+from shared.wire.settings import ZenohSettings
+from shared.wire.transport import Subscription, open_session
 
 EDGE, NODE = "edge-bench", "sim-bench"
 

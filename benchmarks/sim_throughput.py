@@ -28,8 +28,8 @@ import time
 import mujoco
 import numpy as np
 
-from services.sim_env import make_env
-from services.sim_env.env import TandemEnv
+from shared.sim import make_env
+from shared.sim.env import TandemEnv
 
 DEFAULT_ENVS = (
     "arm7:cube_in_bin",

@@ -1,8 +1,6 @@
-"""Weight sync on loopback: publish VLWA-sized blobs to three node processes and time it; then the outer loop
-at a high sync frequency.
+"""Weight sync on loopback: publish VLWA-sized blobs to three node processes and time it.
 
-    python benchmarks/weight_sync.py [--sizes-mb 1 20 100] [--repeats 3] [--nodes 3] [--checkpoint DIR]
-    python benchmarks/weight_sync.py --skip-transfer --episodes 12 --sync-every 2     # outer-loop half only
+    python benchmarks/weight_sync.py [--sizes-mb 1 20 100] [--repeats 3] [--nodes 3]
 
 A Zenoh router and a redis-server run as their own processes; the publisher (`WeightPublisher`) runs here;
 each node is `python -m shared.testing.weight_node` with its own Zenoh session, doing what a node does with
@@ -13,9 +11,8 @@ the floors measured in the same run: copying the blob once per node in memory, a
 node must hash what it received). Storing the blob (write, fsync, rename) happens before `publish()` and is
 timed separately. Target: <= 0.5 s for 20 MB to three nodes.
 
-The second half (`sync_stability.py`, skipped with ``--skip-outer-loop``) runs the whole stack as processes
-with the outer loop fine-tuning and publishing every few successful episodes, and reports the edge's
-success rate per VLWA version (between syncs): whether it collapses after syncs, as the paper saw.
+Whether frequent syncs destabilise the edge's success (the paper's question) is an experiment, not a
+benchmark: `experiments/sync_stability.py`.
 """
 
 from __future__ import annotations
@@ -30,19 +27,18 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import sync_stability
 from tqdm import tqdm
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import redis_client
-from shared.artifacts import ArtifactStore
-from shared.settings import RedisSettings, ZenohSettings
-from shared.testing.ports import free_port, wait_for_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
+from shared.runtime.ports import free_port, wait_for_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
 from shared.testing.weight_node import fake_checkpoint, read_events
-from shared.transport import open_session
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import redis_client
+from shared.wire.settings import RedisSettings, ZenohSettings
+from shared.wire.transport import open_session
 
 KEY = b"benchmark-manifest-key"
 MB = 1 << 20
@@ -84,15 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--nodes", type=int, default=3)
     parser.add_argument("--chunk-kib", type=int, default=1024, help="chunk size served by the queryable")
     parser.add_argument("--window", type=int, default=8, help="chunk requests in flight per node")
-    parser.add_argument("--skip-transfer", action="store_true", help="only the outer-loop half")
-    parser.add_argument("--skip-outer-loop", action="store_true", help="only the transfer half")
-    sync_stability.add_arguments(parser)
     args = parser.parse_args(argv)
-    if not args.skip_transfer:
-        transfer(args)
-    if not args.skip_outer_loop:
-        with tempfile.TemporaryDirectory(prefix="tandem-sync-stability-") as tmp:
-            sync_stability.run(args, Path(tmp))
+    transfer(args)
 
 
 def transfer(args: argparse.Namespace) -> None:

@@ -49,14 +49,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm
 
-from deploy.evaluation import Evaluator, eval_seeds
 from deploy.experiment_report import STRATEGIES, RunResult, Strategy, TrainingStats, write_report
-from services.edge_actor.td3 import TD3Config
+from deploy.rl_stack import RLStack
+from shared.evaluation.remote import Evaluator, eval_seeds
 from shared.recording.reader import read_episode
-from shared.schemas.transition import EpisodeSummary
-from shared.testing.rl_stack import RLStack
 from shared.vlwa.checkpoint import read_manifest
 from shared.vlwa.config import PolicyConfig, from_dict
+from shared.wire.schemas.transition import EpisodeSummary
 
 DEFAULT_DATA = Path("var")
 GATE_SEED0 = 200_000
@@ -166,7 +165,7 @@ def outer_round(stack: RLStack, strategy: Strategy, timeout_s: float = 1800.0) -
 
 def starved(edge: dict[str, Any]) -> bool:
     """Too few rows for the edge to learn at all (a tiny run): neither warm-up nor updates will happen."""
-    return edge["online_rows"] + edge["prior_rows"] < TD3Config().learning_starts
+    return edge["online_rows"] + edge["prior_rows"] < edge["learning_starts"]
 
 
 def learner_idle(stack: RLStack) -> bool:

@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from deploy.evaluation import Evaluation
-from shared.schemas.transition import EpisodeSummary
+from shared.evaluation.remote import Evaluation
+from shared.wire.schemas.transition import EpisodeSummary
 
 
 @dataclass(frozen=True)

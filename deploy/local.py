@@ -20,9 +20,9 @@ import httpx
 
 from deploy import bootstrap
 from deploy.topology import Network, Ports, Service, local_network, services
-from shared.service import configure_logging
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
+from shared.runtime.service import configure_logging
 
 log = logging.getLogger("tandem.up")
 

@@ -14,6 +14,9 @@ from pathlib import Path
 
 import zenoh
 
+from shared.runtime.ports import wait_for_port
+from shared.runtime.processes import ServiceProcess
+
 ROUTER_CONFIG = Path(__file__).parent / "zenoh" / "router.json5"
 
 log = logging.getLogger("tandem.zenoh_router")
@@ -23,6 +26,15 @@ def open_router(listen: list[str]) -> zenoh.Session:
     cfg = zenoh.Config.from_file(str(ROUTER_CONFIG))
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     return zenoh.open(cfg)
+
+
+def start_router(endpoint: str, log_dir: Path, cwd: Path | None = None) -> ServiceProcess:
+    """This router as a child process listening on `endpoint` (tcp/127.0.0.1:PORT), once it accepts
+    connections: for stacks that kill and restart it (an in-process router cannot be SIGKILLed)."""
+    proc = ServiceProcess("deploy.zenoh_router", ["--listen", endpoint], log_path=log_dir / "router.log", cwd=cwd)
+    proc.start()
+    wait_for_port(int(endpoint.rsplit(":", 1)[1]), timeout_s=30)
+    return proc
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,10 +13,10 @@ import pytest
 import zenoh
 
 from deploy.zenoh_router import open_router
-from shared.settings import RedisSettings, ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.redis_server import RedisServer
-from shared.transport import open_session
+from shared.runtime.ports import free_port
+from shared.runtime.redis_server import RedisServer
+from shared.wire.settings import RedisSettings, ZenohSettings
+from shared.wire.transport import open_session
 
 
 @pytest.fixture

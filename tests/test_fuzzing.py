@@ -12,8 +12,8 @@ import uvicorn
 from fastapi import FastAPI, HTTPException
 from schemathesis.core.failures import FailureGroup
 
-from shared.testing.ports import free_port
-from shared.testing.waiting import wait_until
+from shared.runtime.ports import free_port
+from shared.runtime.waiting import wait_until
 from tests.fuzzing import call_and_validate
 
 

@@ -4,7 +4,7 @@ import uvicorn
 
 from services.central_learner.app import create_app
 from services.central_learner.settings import CentralSettings
-from shared.service import configure_logging, load_settings
+from shared.runtime.service import configure_logging, load_settings
 
 
 def main() -> None:

@@ -131,7 +131,7 @@ def check_same_setup(row_file: Path, setup: dict[str, Any]) -> None:
 
 def markdown_table(rows: dict[str, dict[str, Any]]) -> str:
     """rows: variant -> `aggregate`. With more than one seed anywhere, cells read mean +- sd."""
-    from services.central_learner.evaluation.figures import SEEN_COLUMNS, UNSEEN_COLUMNS
+    from shared.evaluation.figures import SEEN_COLUMNS, UNSEEN_COLUMNS
 
     cols = [c for c in (*SEEN_COLUMNS, *UNSEEN_COLUMNS) if any(c in r["mean"] for r in rows.values())]
     spread = any(len(r["seeds"]) > 1 for r in rows.values())
@@ -166,12 +166,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     a = parse_args(argv)
     import torch
 
-    from services.central_learner.evaluation.figures import plot_main_results
-    from services.central_learner.evaluation.harness import HarnessConfig, run_benchmark
-    from services.central_learner.evaluation.trials import PolicyController
     from services.central_learner.train import run, stages_of
     from services.central_learner.training.policy_stage import policy_dir
     from services.central_learner.training.recipe import load_recipe
+    from shared.evaluation.figures import plot_main_results
+    from shared.evaluation.harness import HarnessConfig, run_benchmark
+    from shared.evaluation.trials import PolicyController
     from shared.vlwa import VLWAPolicy
 
     torch.set_num_threads(a.threads)

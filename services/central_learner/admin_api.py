@@ -18,10 +18,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, SecretStr
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import CurrentPointer, RegistryError, Rejection, UnknownVersionError
-from shared.artifacts import BlobNotFoundError, CorruptBlobError
-from shared.schemas.manifest import DataSummary, WeightManifest
+from shared.weights.artifacts import BlobNotFoundError, CorruptBlobError
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import CurrentPointer, RegistryError, Rejection, UnknownVersionError
+from shared.wire.schemas.manifest import DataSummary, WeightManifest
 
 _bearer = HTTPBearer(auto_error=False, description="TANDEM_ADMIN_TOKEN")
 
@@ -95,7 +95,7 @@ def list_versions(publisher: PublisherDep) -> Versions:
 async def upload_candidate(
     request: Request, publisher: PublisherDep, notes: Annotated[str, Query(max_length=2000)] = ""
 ) -> WeightManifest:
-    """The request body is the weight blob (e.g. a `shared.artifacts.bundle`); it becomes a candidate."""
+    """The request body is the weight blob (e.g. a `shared.weights.artifacts.bundle`); it becomes a candidate."""
     limit: int = request.app.state.max_upload_bytes
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:

@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from services.central_learner.intake import StoredEpisode
 from shared.recording import EpisodeReadError, episode_files, read_episode
-from shared.schemas.manifest import DataSummary
+from shared.wire.schemas.manifest import DataSummary
 
 Source = Literal["post_training", "rollouts", "interventions"]
 SOURCES: tuple[Source, ...] = ("post_training", "rollouts", "interventions")

@@ -32,7 +32,7 @@ from pydantic import BaseModel
 from services.central_learner.dataset import TrainingSet
 from services.central_learner.settings import FinetuneConfig
 from services.central_learner.update import run_update
-from shared.service import configure_logging
+from shared.runtime.service import configure_logging
 from shared.vlwa import PolicyInfo, VLWAPolicy
 
 log = logging.getLogger(__name__)

@@ -1,6 +1,6 @@
 """Benchmark a policy checkpoint in simulation: ``python -m services.central_learner.evaluate --checkpoint PATH``.
 
-Closed-loop trials of the policy in process (`services.central_learner.evaluation`): per-task scores,
+Closed-loop trials of the policy in process (`shared.evaluation`): per-task scores,
 per-category averages (PnP-Easy, PnP-Hard, Long-horizon), seen and unseen averages as JSON, the
 main-results bar chart and GIFs of a few trials. ``--expert`` runs the scripted expert instead of a
 policy (the harness's reference: it scores 100 on every split).
@@ -51,8 +51,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     a = parse_args(argv)
     import torch
 
-    from services.central_learner.evaluation.harness import SEED_BASE, HarnessConfig, run_benchmark
-    from services.central_learner.evaluation.trials import ExpertController, PolicyController
+    from shared.evaluation.harness import SEED_BASE, HarnessConfig, run_benchmark
+    from shared.evaluation.trials import ExpertController, PolicyController
 
     torch.set_num_threads(a.threads)
     splits = SPLITS if not a.split or "all" in a.split else tuple(dict.fromkeys(a.split))

@@ -1,6 +1,6 @@
 """Intake of forwarded episodes: the Redis Stream consumer and the durable episode store behind it.
 
-Edges add one entry per episode worth learning from to `STREAM` (see `shared.schemas.forwarding`). The
+Edges add one entry per episode worth learning from to `STREAM` (see `shared.wire.schemas.forwarding`). The
 central learner reads them as consumer `<node_id>` of group `GROUP` and, for each entry:
 
 1. stores the MCAP recording under ``<data_dir>/episodes/<episode_id>.mcap`` (temporary file, fsync,
@@ -30,12 +30,12 @@ import redis
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.central_learner.metrics import Metrics
-from shared import codec
 from shared.recording import EpisodeReadError, read_episode
-from shared.schemas.common import Id
-from shared.schemas.forwarding import GROUP, STREAM, ForwardedEpisode, InterventionSegment, parse_entry
-from shared.schemas.transition import EpisodeSummary
-from shared.signing import sha256_bytes
+from shared.wire import codec
+from shared.wire.schemas.common import Id
+from shared.wire.schemas.forwarding import GROUP, STREAM, ForwardedEpisode, InterventionSegment, parse_entry
+from shared.wire.schemas.transition import EpisodeSummary
+from shared.wire.signing import sha256_bytes
 
 log = logging.getLogger(__name__)
 

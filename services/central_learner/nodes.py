@@ -2,7 +2,7 @@
 
 `NodeTable` watches three things on Zenoh:
 
-- liveliness tokens (`shared.transport.watch_presence`): a node is ``alive`` while its token exists;
+- liveliness tokens (`shared.wire.transport.watch_presence`): a node is ``alive`` while its token exists;
 - heartbeats (`keys.HEARTBEAT_ALL`): role, served VLWA and residual versions, URL, stats; a node whose
   last heartbeat is older than `stale_s` is ``stale``;
 - weight announcements (`keys.WEIGHTS_ANNOUNCE`, signature checked): each starts a `SyncEntry` with its
@@ -29,11 +29,11 @@ import zenoh
 from pydantic import BaseModel, Field, ValidationError
 
 from services.central_learner.metrics import Metrics
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.manifest import WeightAnnouncement
-from shared.signing import SignatureError, verify_announcement
-from shared.transport import Subscription, watch_presence
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.manifest import WeightAnnouncement
+from shared.wire.signing import SignatureError, verify_announcement
+from shared.wire.transport import Subscription, watch_presence
 
 log = logging.getLogger(__name__)
 

@@ -36,11 +36,11 @@ from pydantic import BaseModel, Field, ValidationError
 from services.central_learner.dataset import AggregatedDataset, TrainingSet
 from services.central_learner.intake import EpisodeStore, StoredEpisode
 from services.central_learner.metrics import Metrics
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import RegistryError
 from services.central_learner.settings import OuterLoopConfig
-from shared.artifacts import bundle as bundle_dir
-from shared.artifacts import unbundle
+from shared.weights.artifacts import bundle as bundle_dir
+from shared.weights.artifacts import unbundle
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import RegistryError
 
 log = logging.getLogger(__name__)
 

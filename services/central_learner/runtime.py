@@ -27,15 +27,15 @@ from services.central_learner.intake import EpisodeIntake, EpisodeStore
 from services.central_learner.metrics import Metrics
 from services.central_learner.nodes import NodeTable
 from services.central_learner.outer_loop import Evaluate, Finetune, OuterLoop, ScoreBook
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
 from services.central_learner.settings import CentralSettings
 from services.central_learner.trials import SimEvaluate
-from shared import keys, redis_client
-from shared.artifacts import ArtifactStore, bundle
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.manifest import DataSummary
-from shared.transport import Presence, open_session, publish
+from shared.weights.artifacts import ArtifactStore, bundle
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import keys, redis_client
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.manifest import DataSummary
+from shared.wire.transport import Presence, open_session, publish
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
-from shared.settings import RedisSettings, SecretSettings, ZenohSettings, load_secrets
+from shared.wire.settings import RedisSettings, SecretSettings, ZenohSettings, load_secrets
 
 
 class MixingRatios(BaseModel):

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.central_learner.evaluation.trials import PolicyController, run_trial
 from services.central_learner.settings import EvaluationConfig
+from shared.evaluation.trials import PolicyController, run_trial
 from shared.vlwa import VLWAPolicy
 
 log = logging.getLogger(__name__)
@@ -28,7 +28,7 @@ class SimEvaluate:
         self.config = config
 
     def __call__(self, policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
-        from services.sim_env import make_env
+        from shared.sim import make_env
 
         cfg = self.config
         if not seeds:

@@ -13,13 +13,13 @@ import logging
 import uvicorn
 
 from services.central_learner.admin_api import create_app
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
 from services.central_learner.settings import CentralSettings
-from shared import redis_client
-from shared.artifacts import ArtifactStore
-from shared.service import configure_logging, load_settings
-from shared.transport import open_session
+from shared.runtime.service import configure_logging, load_settings
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import redis_client
+from shared.wire.transport import open_session
 
 log = logging.getLogger(__name__)
 

@@ -13,12 +13,12 @@ from pathlib import Path
 import redis
 import zenoh
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import keys
-from shared.artifacts import ArtifactStore, BlobNotFoundError, CorruptBlobError
-from shared.residual import ResidualActor, from_blob, to_blob
-from shared.schemas.manifest import DataSummary, WeightManifest
+from shared.vlwa.residual import ResidualActor, from_blob, to_blob
+from shared.weights.artifacts import ArtifactStore, BlobNotFoundError, CorruptBlobError
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import keys
+from shared.wire.schemas.manifest import DataSummary, WeightManifest
 
 log = logging.getLogger(__name__)
 

@@ -1,9 +1,9 @@
 """Post-training demonstrations as prior transitions: recorded episodes cut into executed chunks.
 
-A demonstration (an MCAP recording of the scripted expert, `services.sim_env.generate`) has states,
+A demonstration (an MCAP recording of the scripted expert, `shared.sim.generate`) has states,
 native actions, camera poses and subtask progress but no VLWA labels. It becomes one `Row` per
 `stride` steps: the executed chunk is the recorded actions of those steps, canonicalised against the
-state at the chunk start (`shared.chunks.canonicalize_chunk`, chunk-relative ee poses, like the
+state at the chunk start (`shared.core.chunks.canonicalize_chunk`, chunk-relative ee poses, like the
 policy's own chunks); the reference chunk and embedding come from the inference service (`Labeler`);
 the reward is the subtask progress made over the chunk; the last chunk is terminal.
 """
@@ -19,10 +19,10 @@ import numpy as np
 from services.edge_actor.gating import PhaseGate
 from services.edge_actor.labels import Label, Labeler
 from services.edge_actor.replay import Row
-from shared.chunks import canonicalize_chunk, canonicalize_state
-from shared.embodiments import get_embodiment
+from shared.core.chunks import canonicalize_chunk, canonicalize_state
+from shared.core.embodiments import get_embodiment
 from shared.recording import Episode, EpisodeReadError, episode_files, read_episode
-from shared.residual import ResidualConfig
+from shared.vlwa.residual import ResidualConfig
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +39,12 @@ def recorded_phase(ep: Episode, t: int) -> str:
 
 
 def estimated_phase(ep: Episode, t: int) -> str | None:
-    """The rollout workers' phase (`services.sim_env.rollout.stages`) from what a scripted-expert recording
+    """The rollout workers' phase (`shared.sim.stages`) from what a scripted-expert recording
     holds: the subtask, the tool's world position and the objects' start placements. A pick is ``grasp``
     once the tool is within `NEAR_M` of the object's start in the table plane (the object has not moved
     yet), a carry ``place`` once the tool (holding the object) is that near the target. None for tasks
     or subtasks this cannot tell (articulated handles, no placements)."""
-    from services.sim_env.rollout.stages import NEAR_M, TASK_STAGES, phase_of
+    from shared.sim.stages import NEAR_M, TASK_STAGES, phase_of
 
     todo = TASK_STAGES.get(ep.meta.task)
     placements = ep.meta.variation.get("placements", {})

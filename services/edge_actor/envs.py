@@ -15,9 +15,9 @@ from datetime import UTC, datetime
 
 from pydantic import BaseModel, Field
 
-from shared.schemas.forwarding import InterventionSegment
-from shared.schemas.operator import EmergencyStop, Pause, Release, Resume, Takeover
-from shared.schemas.transition import EpisodeSummary, Transition
+from shared.wire.schemas.forwarding import InterventionSegment
+from shared.wire.schemas.operator import EmergencyStop, Pause, Release, Resume, Takeover
+from shared.wire.schemas.transition import EpisodeSummary, Transition
 
 ALL_ENVS = "all"
 

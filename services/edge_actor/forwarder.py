@@ -23,8 +23,15 @@ from typing import Literal
 import redis
 from pydantic import BaseModel, Field, ValidationError
 
-from shared.schemas.forwarding import FORWARDED_SET, GROUP, STREAM, ForwardedEpisode, InterventionSegment, entry_fields
-from shared.schemas.transition import EpisodeSummary, Transition
+from shared.wire.schemas.forwarding import (
+    FORWARDED_SET,
+    GROUP,
+    STREAM,
+    ForwardedEpisode,
+    InterventionSegment,
+    entry_fields,
+)
+from shared.wire.schemas.transition import EpisodeSummary, Transition
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """What the rollout workers stream in: transitions and episode summaries over Zenoh, checked and queued.
 
-`Subscription` (shared.transport) already drops payloads that are oversized, not msgpack or not a
+`Subscription` (shared.wire.transport) already drops payloads that are oversized, not msgpack or not a
 `Transition` / `EpisodeSummary`, and counts them. Here a transition is also checked against the
 residual's shapes (embedding size, horizon, executed prefix) and turned into a replay `Row`; one that
 does not fit is dropped and counted (``dropped_shape``), never raised on Zenoh's thread. Accepted
@@ -20,13 +20,13 @@ import zenoh
 
 from services.edge_actor.gating import PhaseGate
 from services.edge_actor.replay import Row
-from shared import keys
-from shared.canonical import CANONICAL_DIM
-from shared.chunks import canonicalize_state
-from shared.embodiments import get_embodiment
-from shared.residual import ResidualConfig
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.transport import Subscription
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.chunks import canonicalize_state
+from shared.core.embodiments import get_embodiment
+from shared.vlwa.residual import ResidualConfig
+from shared.wire import keys
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.transport import Subscription
 
 log = logging.getLogger(__name__)
 

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.embodiments import get_embodiment
-from shared.inference_client import InferenceClient
+from shared.core.embodiments import get_embodiment
 from shared.recording.reader import Episode
+from shared.wire.inference_client import InferenceClient
 
 
 class StaleModelError(RuntimeError):

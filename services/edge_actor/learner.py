@@ -44,10 +44,10 @@ from services.edge_actor.metrics import Metrics
 from services.edge_actor.refresh import Refresher
 from services.edge_actor.replay import ReplayBuffer, Row
 from services.edge_actor.td3 import TD3, TD3Config, to_batch
-from shared.inference_client import InferenceError
-from shared.residual import ResidualConfig
-from shared.schemas.manifest import DataSummary
 from shared.vlwa.config import from_dict, to_dict
+from shared.vlwa.residual import ResidualConfig
+from shared.wire.inference_client import InferenceError
+from shared.wire.schemas.manifest import DataSummary
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +148,7 @@ class InnerLoop:
             "online_rows": len(self.online),
             "prior_rows": len(self.prior),
             "updates": self.td3.updates,
+            "learning_starts": self.config.td3.learning_starts,
             "actor_updates": self.td3.actor_updates,
             "queued": self._rows.qsize(),
             "losses": dict(self.last_losses),

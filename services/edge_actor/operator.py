@@ -21,11 +21,11 @@ from services.edge_actor.audit import AuditLog
 from services.edge_actor.envs import ALL_ENVS, EnvTable
 from services.edge_actor.forwarder import Forwarder
 from services.edge_actor.metrics import Metrics
-from shared import keys
-from shared.canonical import CANONICAL_DIM
-from shared.embodiments import get_embodiment
-from shared.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
-from shared.transport import publish
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.embodiments import get_embodiment
+from shared.wire import keys
+from shared.wire.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
+from shared.wire.transport import publish
 
 log = logging.getLogger(__name__)
 

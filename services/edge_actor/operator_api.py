@@ -23,7 +23,7 @@ from services.edge_actor.audit import audit_key, events_key
 from services.edge_actor.envs import EnvInfo, EpisodeRecord
 from services.edge_actor.operator import Command, CommandRefusedError, CommandResult
 from services.edge_actor.runtime import EdgeRuntime
-from shared.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
+from shared.wire.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
 
 PROTECTED_READS = ("/audit",)
 _OPEN_METHODS = {"GET", "HEAD", "OPTIONS"}

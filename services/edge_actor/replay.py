@@ -2,7 +2,7 @@
 
 One `Row` per executed chunk. The actor's and critic's observation is (canonical state (130,), VLWA
 embedding (E,), low-dim reference chunk (H, D)); the critic's action is the executed chunk minus the
-reference, fitted to the residual's knots (`shared.residual.executed_knots`, clipped to the bound), so an
+reference, fitted to the residual's knots (`shared.vlwa.residual.executed_knots`, clipped to the bound), so an
 operator's executed action scores in the same space as the residual's own. The executed low-dim chunk is
 kept too: when a new VLWA relabels the reference, the action is recomputed from it.
 
@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.canonical import CANONICAL_DIM
-from shared.residual import ResidualConfig, executed_knots
+from shared.core.canonical import CANONICAL_DIM
+from shared.vlwa.residual import ResidualConfig, executed_knots
 
 F32 = NDArray[np.float32]
 

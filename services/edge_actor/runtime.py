@@ -30,14 +30,14 @@ from services.edge_actor.operator import Operator
 from services.edge_actor.refresh import Refresher
 from services.edge_actor.replay import Row
 from services.edge_actor.settings import EdgeSettings
-from shared import redis_client
-from shared.heartbeats import Heartbeats
-from shared.inference_client import InferenceClient
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.manifest import WeightManifest
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.transport import open_session
-from shared.weight_sync import FollowerConfig, Loaded, WeightFollower
+from shared.runtime.heartbeats import Heartbeats
+from shared.weights.follower import FollowerConfig, Loaded, WeightFollower
+from shared.wire import redis_client
+from shared.wire.inference_client import InferenceClient
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.manifest import WeightManifest
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.transport import open_session
 
 log = logging.getLogger(__name__)
 ROLE = "edge_actor"

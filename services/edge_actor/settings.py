@@ -9,8 +9,8 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
 from services.edge_actor.td3 import TD3Config
-from shared.residual import ResidualConfig
-from shared.settings import RedisSettings, SecretSettings, ZenohSettings, load_secrets
+from shared.vlwa.residual import ResidualConfig
+from shared.wire.settings import RedisSettings, SecretSettings, ZenohSettings, load_secrets
 
 
 class EdgeSettings(BaseSettings):

@@ -1,7 +1,7 @@
 """TD3 for the residual actor, in the residual's low-dimensional space.
 
 Why TD3 and not SAC: the adapter must start *exactly* at the base policy and the inference service
-applies it as one deterministic forward pass (`shared.residual.apply_residual`). TD3's actor is that
+applies it as one deterministic forward pass (`shared.vlwa.residual.apply_residual`). TD3's actor is that
 deterministic function, so a zero last layer is the base policy; SAC's actor is a distribution whose
 entropy bonus pushes it away from zero (in a bounded box, toward uniform residuals), and what is
 served would be either a sample (not the base) or a mean the critic never scored. TD3 also has fewer
@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import Tensor, nn
 
-from shared.residual import ResidualActor, ResidualConfig, executed_projector
+from shared.vlwa.residual import ResidualActor, ResidualConfig, executed_projector
 
 
 class TD3Config(BaseModel):

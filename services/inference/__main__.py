@@ -5,7 +5,7 @@ from __future__ import annotations
 import uvicorn
 
 from services.inference.settings import InferenceSettings
-from shared.service import configure_logging, load_settings
+from shared.runtime.service import configure_logging, load_settings
 
 
 def main(argv: list[str] | None = None) -> None:

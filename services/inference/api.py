@@ -24,8 +24,8 @@ from services.inference.wire import (
     request_encoding,
     response_encoding,
 )
-from shared.schemas.act import ActResponse, Timing
-from shared.schemas.manifest import WeightManifest
+from shared.wire.schemas.act import ActResponse, Timing
+from shared.wire.schemas.manifest import WeightManifest
 
 
 async def get_runtime(request: Request) -> Runtime:

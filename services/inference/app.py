@@ -15,8 +15,8 @@ from services.inference.api import router
 from services.inference.errors import ActError, ErrorBody, handle_act_error
 from services.inference.runtime import Runtime
 from services.inference.settings import InferenceSettings
-from shared.embodiments import EMBODIMENTS
-from shared.schemas.act import ActRequest, ActResponse
+from shared.core.embodiments import EMBODIMENTS
+from shared.wire.schemas.act import ActRequest, ActResponse
 
 log = logging.getLogger(__name__)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.embodiments import Embodiment
-from shared.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.core.embodiments import Embodiment
+from shared.core.geometry import matrix_to_pose6, pose6_to_matrix
 
 RIGID_TOL = 1e-3
 

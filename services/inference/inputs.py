@@ -1,6 +1,6 @@
 """A validated wire `ActRequest` -> a `Job` for the policy: images decoded, the rest checked against what is served.
 
-The schema (`shared.schemas.act`) already checks embodiment, state length and views; what needs the
+The schema (`shared.wire.schemas.act`) already checks embodiment, state length and views; what needs the
 served model (image size, which adapters exist and fit) or real decoding is checked here, and every
 refusal is a 4xx naming the field.
 """
@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 from services.inference.errors import ActError
 from services.inference.frames import rigid_transform_error
 from services.inference.serving import Adapter, Job, Served, adapter_mismatch
-from shared.images import ImageDecodeError, decode_image
-from shared.schemas.act import ActRequest
 from shared.vlwa import ActRequest as PolicyRequest
+from shared.wire.images import ImageDecodeError, decode_image
+from shared.wire.schemas.act import ActRequest
 
 
 def needs_decoding(request: ActRequest) -> bool:

@@ -35,12 +35,12 @@ from services.inference.metrics import Metrics
 from services.inference.serving import Job, ModelSlot, Outcome, run_batch
 from services.inference.settings import InferenceSettings
 from services.inference.weights import WeightIntake, startup_policy
-from shared import keys
-from shared.artifacts import ArtifactStore
-from shared.heartbeats import Heartbeats
-from shared.schemas.heartbeat import Heartbeat
-from shared.transport import open_session
-from shared.weight_sync import FollowerConfig, WeightFollower
+from shared.runtime.heartbeats import Heartbeats
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.follower import FollowerConfig, WeightFollower
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.transport import open_session
 
 log = logging.getLogger(__name__)
 ROLE = "inference"

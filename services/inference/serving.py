@@ -20,11 +20,11 @@ import torch
 from numpy.typing import NDArray
 
 from services.inference.frames import native_to_world
-from shared.embodiments import get_embodiment
-from shared.residual import ResidualActor, apply_residual
-from shared.schemas.manifest import WeightManifest
+from shared.core.embodiments import get_embodiment
 from shared.vlwa import ActRequest as PolicyRequest
 from shared.vlwa import ActResult, VLWAPolicy
+from shared.vlwa.residual import ResidualActor, apply_residual
+from shared.wire.schemas.manifest import WeightManifest
 
 log = logging.getLogger(__name__)
 

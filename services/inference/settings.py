@@ -7,8 +7,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
-from shared.images import DEFAULT_MAX_PIXELS
-from shared.settings import SecretSettings, ZenohSettings, load_secrets
+from shared.wire.images import DEFAULT_MAX_PIXELS
+from shared.wire.settings import SecretSettings, ZenohSettings, load_secrets
 
 
 class InferenceSettings(BaseSettings):

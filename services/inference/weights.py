@@ -1,6 +1,6 @@
 """Versioned weights into the model slot: the start-up policy, announced VLWA versions, residual adapters.
 
-`WeightFollower` (shared.weight_sync) does the fetching and all the checks (signatures, sequence, sha256)
+`WeightFollower` (shared.weights.follower) does the fetching and all the checks (signatures, sequence, sha256)
 on its own worker thread and hands over verified bytes. Here they are unpacked on that thread; the
 standby policy is built, smoke-tested on one dummy request per embodiment and swapped in on the batch
 thread, in steps that batches run between (the service runs every torch call on that thread: see
@@ -24,13 +24,13 @@ import numpy as np
 
 from services.inference.metrics import Metrics
 from services.inference.serving import Adapter, ModelSlot, Served
-from shared.artifacts import read_bundle
-from shared.embodiments import EMBODIMENTS
-from shared.residual import from_blob
-from shared.schemas.manifest import WeightManifest
+from shared.core.embodiments import EMBODIMENTS
 from shared.vlwa import ActRequest as PolicyRequest
 from shared.vlwa import VLWAPolicy
-from shared.weight_sync import Loaded
+from shared.vlwa.residual import from_blob
+from shared.weights.artifacts import read_bundle
+from shared.weights.follower import Loaded
+from shared.wire.schemas.manifest import WeightManifest
 
 log = logging.getLogger(__name__)
 

@@ -13,9 +13,9 @@ from fastapi import Request, Response
 from pydantic import ValidationError
 
 from services.inference.errors import ActError, validation_error
-from shared import codec
-from shared.inference_client import MSGPACK
-from shared.schemas.act import ActRequest, ActResponse
+from shared.wire import codec
+from shared.wire.inference_client import MSGPACK
+from shared.wire.schemas.act import ActRequest, ActResponse
 
 Encoding = Literal["json", "msgpack"]
 JSON = "application/json"

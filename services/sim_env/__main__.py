@@ -6,7 +6,7 @@ import logging
 import signal
 
 from services.sim_env.settings import SimSettings
-from shared.service import configure_logging, load_settings
+from shared.runtime.service import configure_logging, load_settings
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -12,7 +12,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
 from services.sim_env.rollout.reward import RewardMode
-from shared.settings import SecretSettings, ZenohSettings, load_secrets
+from shared.wire.settings import SecretSettings, ZenohSettings, load_secrets
 
 ROBOTS = ("arm7", "biarm")
 
@@ -101,8 +101,8 @@ class SimSettings(BaseSettings):
 
     @model_validator(mode="after")
     def _known_names(self) -> SimSettings:
-        from services.sim_env import SPLITS, TASKS
-        from services.sim_env.rollout.stages import TASK_STAGES
+        from shared.sim import SPLITS, TASKS
+        from shared.sim.stages import TASK_STAGES
 
         if self.embodiment not in ROBOTS:
             raise ValueError(f"embodiment: rollouts run robots {ROBOTS}, got {self.embodiment!r}")
@@ -114,7 +114,7 @@ class SimSettings(BaseSettings):
             if self.embodiment not in TASKS[task].embodiments:
                 raise ValueError(f"tasks: {task!r} has no {self.embodiment!r} version ({TASKS[task].embodiments})")
             if task not in TASK_STAGES:
-                raise ValueError(f"tasks: {task!r} has no rollout stages (services/sim_env/rollout/stages.py)")
+                raise ValueError(f"tasks: {task!r} has no rollout stages (shared/sim/stages.py)")
         if not self.tasks:
             raise ValueError("tasks: give at least one task")
         return self

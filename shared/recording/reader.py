@@ -21,11 +21,11 @@ from mcap.reader import make_reader
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from shared.canonical import CANONICAL_DIM
-from shared.embodiments import get_embodiment
-from shared.recording import schema as fmt
+import shared.recording.schema as fmt
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.embodiments import get_embodiment
+from shared.core.views import VIEW_ORDER
 from shared.recording.schema import EpisodeMeta, Outcome
-from shared.views import VIEW_ORDER
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]

@@ -4,7 +4,7 @@ Every message is msgpack (MCAP message encoding ``msgpack``) and every channel r
 (MCAP schema encoding ``jsonschema``) that describes the decoded msgpack map; both are well-known
 values of the MCAP format registry. ``bin`` fields (msgpack binary) are described as strings with
 ``contentEncoding: binary`` and a ``contentMediaType``. Vectors are msgpack arrays of float64 (exact
-for float32 sources, NaN allowed: NaN means "not measured", as in `shared.embodiments`).
+for float32 sources, NaN allowed: NaN means "not measured", as in `shared.core.embodiments`).
 
 Every per-step message carries ``t``, its step index; the reader places messages by ``t``, so the
 MCAP log times are free to show what a real logger would record (curation checks them).
@@ -112,7 +112,7 @@ SCHEMAS: Final[Mapping[str, dict[str, Any]]] = {
     ),
     "tandem.Vector": _obj(
         "tandem.Vector",
-        "A native state or action vector in the layout of the episode's embodiment (shared.embodiments).",
+        "A native state or action vector in the layout of the episode's embodiment (shared.core.embodiments).",
         {"t": _T, "values": _VEC},
     ),
     "tandem.CanonicalAction": _obj(
@@ -217,7 +217,7 @@ class EpisodeMeta(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     source: str = Field(description="data source: arm7 | biarm | human (or an edge actor's name)")
-    embodiment: str = Field(description="shared.embodiments name; fixes the native layout")
+    embodiment: str = Field(description="shared.core.embodiments name; fixes the native layout")
     task: str
     split: str = "seen"
     seed: int | None = None

@@ -19,8 +19,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 from numpy.typing import ArrayLike, NDArray
 
-from shared.embodiments import get_embodiment
-from shared.recording import schema as fmt
+import shared.recording.schema as fmt
+from shared.core.embodiments import get_embodiment
 from shared.recording.schema import EpisodeMeta, Outcome, Status
 
 

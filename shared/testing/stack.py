@@ -1,7 +1,5 @@
-"""Start the network's fixed parts as real child processes: a Zenoh router and the inference service.
-
-For tests and benchmarks that kill and restart them (an in-process router cannot be SIGKILLed).
-"""
+"""Start the inference service as a real child process, for tests that kill and restart it
+(the router's counterpart is `deploy.zenoh_router.start_router`)."""
 
 from __future__ import annotations
 
@@ -10,18 +8,9 @@ from pathlib import Path
 
 import httpx
 
-from shared.testing.ports import wait_for_port
-from shared.testing.processes import ServiceProcess
+from shared.runtime.processes import ServiceProcess
 
 MANIFEST_KEY = "test-manifest-key"
-
-
-def start_router(endpoint: str, log_dir: Path, cwd: Path | None = None) -> ServiceProcess:
-    """`python -m deploy.zenoh_router` listening on `endpoint` (tcp/127.0.0.1:PORT), once it accepts connections."""
-    proc = ServiceProcess("deploy.zenoh_router", ["--listen", endpoint], log_path=log_dir / "router.log", cwd=cwd)
-    proc.start()
-    wait_for_port(int(endpoint.rsplit(":", 1)[1]), timeout_s=30)
-    return proc
 
 
 def start_inference(

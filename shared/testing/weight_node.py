@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import safetensors.numpy
 
-from shared.artifacts import ArtifactStore, bundle_files, read_bundle
-from shared.schemas.manifest import WeightManifest
-from shared.settings import ZenohSettings
-from shared.transport import open_session
-from shared.weight_sync import FollowerConfig, Loaded, WeightFollower
+from shared.weights.artifacts import ArtifactStore, bundle_files, read_bundle
+from shared.weights.follower import FollowerConfig, Loaded, WeightFollower
+from shared.wire.schemas.manifest import WeightManifest
+from shared.wire.settings import ZenohSettings
+from shared.wire.transport import open_session
 
 
 class EventLog:

@@ -1,7 +1,7 @@
 """The policy's action representation: explicit alignment, or the "no explicit alignment" ablation.
 
 - `canonical` (the paper's): the 130-D canonical slots with camera-frame chunk-relative ee poses
-  (`shared.chunks`); deployment gives native targets with ee poses in the conditioning camera frame.
+  (`shared.core.chunks`); deployment gives native targets with ee poses in the conditioning camera frame.
 - `padded` (ablation): native dimensions at [0, d_e), zero-padded to 130 (`Embodiment.to_padded`), no
   canonical slots and absolute (camera-frame) ee poses, so the same dimension means different things
   on different embodiments.
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.canonical import CANONICAL_DIM
-from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunks
-from shared.embodiments import Embodiment
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunks
+from shared.core.embodiments import Embodiment
 from shared.vlwa.config import ActionSpaceName
 
 F32 = NDArray[np.float32]
@@ -48,7 +48,7 @@ class ActionSpace:
         cam_world_t: ArrayLike,
         cam_world_targets: ArrayLike,
     ) -> tuple[F32, F32]:
-        """Native (H, d_e) targets -> (H, 130) training target and mask (camera poses: see `shared.chunks`)."""
+        """Native (H, d_e) targets -> (H, 130) training target and mask (camera poses: see `shared.core.chunks`)."""
         if self.name == "canonical":
             return canonicalize_chunk(embodiment, actions, state, cam_world_t, cam_world_targets)
         return embodiment.to_padded(actions)

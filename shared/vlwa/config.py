@@ -230,8 +230,8 @@ class ExpertConfig:
     object_token: bool = False
     """One more context token: the object-offset head's prediction (detached), so the expert reads the
     localisation the head is trained for instead of recovering it from U_t. Needs lambda_object > 0.
-    Measured on stage 3 alone (docs/results/training_probes_v8.md): seen PnP-Easy 51.25 / 17.5 for training
-    seeds 1 / 2 against 13.75 / 37.5 without it: no consistent effect beside the seed's."""
+    Measured on stage 3 alone: seen PnP-Easy 51.25 / 17.5 for training seeds 1 / 2 against 13.75 / 37.5
+    without it: no consistent effect beside the seed's."""
     wm_drop: float = 0.0
     """Modality dropout: the probability that a training chunk's D_t is hidden from the expert (all its
     tokens masked), so the expert also learns to act from U_t alone and cannot lean on the frozen
@@ -240,7 +240,7 @@ class ExpertConfig:
     """LayerNorm over D_t before its projection. The LAC-WM's features are its residual stream after
     the second-to-last block, with no final norm, so their scale is the world model's, not U_t's (which
     the VLM normalises). Measured on the medium recipe: D_t's RMS 1.87 against U_t's 1.00, and alone it
-    changed little (seen PnP-Easy 67.5 against 66.25; docs/results/training_probes_v14.md)."""
+    changed little (seen PnP-Easy 67.5 against 66.25)."""
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from shared.canonical import CANONICAL_DIM
+from shared.core.canonical import CANONICAL_DIM
 from shared.vlwa.config import ExpertConfig
 from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity, velocity_from_clean
 from shared.vlwa.layers import KV, Block, KVBuffer, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask, sincos_1d

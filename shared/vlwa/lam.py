@@ -27,7 +27,7 @@ sources): motion 2.0 and beta 1e-3 0.61; beta 1e-4 0.59; and motion 6.0 0.58 (wi
 at the free bits, 16 nats: the bottleneck was binding; more free bits instead did not help).
 
 After training the encoder is frozen and `encode_mean` labels transitions; the decoder is not used
-again. Observations are composites (B, S, 3S, 3) uint8 as `shared.views.composite` builds them.
+again. Observations are composites (B, S, 3S, 3) uint8 as `shared.core.views.composite` builds them.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.canonical import CANONICAL_DIM
+from shared.core.canonical import CANONICAL_DIM
 
 F32 = NDArray[np.float32]
 

@@ -1,4 +1,4 @@
-"""Multi-view observation input: the `shared.views.composite` image plus a per-view presence mask.
+"""Multi-view observation input: the `shared.core.views.composite` image plus a per-view presence mask.
 
 The composite (S, 3S, 3) uint8 holds head, left and right side by side (a missing view is a zero
 image). `VisionEncoder` cuts it back into the three views, runs one shared conv stem on the views
@@ -18,7 +18,7 @@ import torch.nn.functional as nnf
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from shared.views import VIEW_ORDER, composite, view_present
+from shared.core.views import VIEW_ORDER, composite, view_present
 from shared.vlwa.config import VisionConfig
 from shared.vlwa.layers import init_convs, sincos_2d
 

@@ -27,8 +27,8 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from shared.canonical import CANONICAL_DIM
-from shared.embodiments import EMBODIMENTS, get_embodiment
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.embodiments import EMBODIMENTS, get_embodiment
 from shared.vlwa.action_space import ActionSpace
 from shared.vlwa.checkpoint import (
     MANIFEST,
@@ -424,7 +424,7 @@ class VLWAPolicy:
 
     @classmethod
     def from_files(cls, files: Mapping[str, bytes], *, networks: PolicyModel | None = None) -> VLWAPolicy:
-        """The policy of a checkpoint held in memory, {file name: bytes} (what `shared.artifacts.read_bundle`
+        """The policy of a checkpoint held in memory, {file name: bytes} (what `shared.weights.artifacts.read_bundle`
         gives for a bundled checkpoint directory). `networks` (from `networks_for`) lets a caller build the
         networks, the costly part, at a moment of its choosing (the inference service: between two batches)."""
         where = "checkpoint in memory"

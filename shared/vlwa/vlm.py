@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as nnf
 from torch import Tensor, nn
 
-from shared.canonical import CANONICAL_DIM
+from shared.core.canonical import CANONICAL_DIM
 from shared.vlwa.config import DecoderConfig, VLMConfig
 from shared.vlwa.layers import Block, PrefixKV, causal_mask, compact, key_mask, sincos_1d
 from shared.vlwa.observation import Observation, VisionEncoder

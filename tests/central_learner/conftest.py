@@ -14,13 +14,13 @@ import httpx
 import pytest
 import torch
 
-from shared.artifacts import bundle
-from shared.schemas.forwarding import ForwardedEpisode, InterventionSegment
-from shared.schemas.transition import EpisodeSummary
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.waiting import wait_until
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.waiting import wait_until
 from shared.vlwa import VLWAPolicy
+from shared.weights.artifacts import bundle
+from shared.wire.schemas.forwarding import ForwardedEpisode, InterventionSegment
+from shared.wire.schemas.transition import EpisodeSummary
 
 torch.set_num_threads(1)  # small networks: more threads on shared cores only contend
 
@@ -39,7 +39,7 @@ def demos(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """Three scripted-expert episodes of arm7 cube_in_bin recorded by the real simulator."""
     out = tmp_path_factory.mktemp("central-demos")
     subprocess.run(
-        [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", "cube_in_bin",
+        [sys.executable, "-m", "shared.sim.generate", "--source", "arm7", "--task", "cube_in_bin",
          "--split", "seen", "--episodes", "3", "--out", str(out), "--seed", "5"],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip

@@ -11,9 +11,9 @@ import pytest
 import zenoh
 from playwright.sync_api import Page, expect, sync_playwright
 
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.transport import Presence, publish
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.transport import Presence, publish
 from tests.central_learner.conftest import wait_until
 
 CHROMIUM = Path("/usr/bin/chromium")

@@ -11,10 +11,10 @@ import zenoh
 from services.central_learner.ddp import DDPFinetune
 from services.central_learner.settings import FinetuneConfig
 from services.central_learner.update import weights_digest
-from shared.artifacts import unbundle
-from shared.schemas.manifest import DataSummary
-from shared.settings import RedisSettings
 from shared.vlwa import VLWAPolicy
+from shared.weights.artifacts import unbundle
+from shared.wire.schemas.manifest import DataSummary
+from shared.wire.settings import RedisSettings
 from tests.central_learner.test_outer_loop import World
 
 

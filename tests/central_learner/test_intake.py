@@ -11,10 +11,10 @@ import redis
 
 from services.central_learner.intake import DEAD_LETTERS, EpisodeIntake, EpisodeStore, ensure_group
 from services.central_learner.metrics import Metrics
-from shared import redis_client
-from shared.schemas.forwarding import GROUP, STREAM, entry_fields
-from shared.settings import RedisSettings
-from shared.testing.redis_server import RedisServer
+from shared.runtime.redis_server import RedisServer
+from shared.wire import redis_client
+from shared.wire.schemas.forwarding import GROUP, STREAM, entry_fields
+from shared.wire.settings import RedisSettings
 from tests.central_learner.conftest import forwarded
 
 

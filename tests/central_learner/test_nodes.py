@@ -13,15 +13,15 @@ import zenoh
 
 from services.central_learner.metrics import Metrics
 from services.central_learner.nodes import NodeTable
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import keys, redis_client
-from shared.artifacts import ArtifactStore
-from shared.schemas.heartbeat import Heartbeat
-from shared.settings import RedisSettings
-from shared.signing import sign_announcement
 from shared.testing.weight_node import fake_checkpoint
-from shared.transport import Presence, publish
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import keys, redis_client
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.settings import RedisSettings
+from shared.wire.signing import sign_announcement
+from shared.wire.transport import Presence, publish
 from tests.central_learner.conftest import KEY
 
 

@@ -14,14 +14,14 @@ from services.central_learner.ddp import DDPFinetune
 from services.central_learner.intake import EpisodeStore
 from services.central_learner.metrics import Metrics
 from services.central_learner.outer_loop import ROUND_TAG, Evaluate, Finetune, OuterLoop, ScoreBook
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
 from services.central_learner.settings import EvaluationConfig, FinetuneConfig, OuterLoopConfig
 from services.central_learner.trials import SimEvaluate
-from shared import redis_client
-from shared.artifacts import ArtifactStore
-from shared.schemas.manifest import DataSummary
-from shared.settings import RedisSettings
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import redis_client
+from shared.wire.schemas.manifest import DataSummary
+from shared.wire.settings import RedisSettings
 from tests.central_learner.conftest import KEY, forwarded
 
 TINY = FinetuneConfig(samples=16, steps=2, batch_size=4)

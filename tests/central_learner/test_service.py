@@ -24,15 +24,15 @@ import zenoh
 
 from deploy.zenoh_router import open_router
 from services.edge_actor.forwarder import Forwarder
-from shared import keys
-from shared.schemas.forwarding import GROUP, STREAM, InterventionSegment
-from shared.schemas.manifest import DataSummary, WeightAnnouncement, WeightManifest
-from shared.settings import ZenohSettings
-from shared.signing import sign, sign_announcement
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
-from shared.transport import open_session, publish
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
+from shared.wire import keys
+from shared.wire.schemas.forwarding import GROUP, STREAM, InterventionSegment
+from shared.wire.schemas.manifest import DataSummary, WeightAnnouncement, WeightManifest
+from shared.wire.settings import ZenohSettings
+from shared.wire.signing import sign, sign_announcement
+from shared.wire.transport import open_session, publish
 from tests.central_learner.conftest import ADMIN_TOKEN, KEY, CentralProcess, summary, wait_until
 
 pytestmark = pytest.mark.slow

@@ -12,9 +12,9 @@ import pytest
 from services.central_learner.curation.pipeline import read_digests
 from services.central_learner.curation.reference import build_reference
 from services.central_learner.curation.screen import ScreenConfig, ScreenResult, screen_episode
-from services.sim_env.corruption import GROUND_TRUTH_KEY, KINDS, CorruptionSpec
-from services.sim_env.generate import GenerateConfig, generate
 from shared.recording import read_episode
+from shared.sim.corruption import GROUND_TRUTH_KEY, KINDS, CorruptionSpec
+from shared.sim.generate import GenerateConfig, generate
 
 if TYPE_CHECKING:
     from tests.curation.conftest import Synth

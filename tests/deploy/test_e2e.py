@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 
 from deploy.topology import Ports
-from services.sim_env import make_env
-from shared.inference_client import InferenceClient
-from shared.testing.processes import ServiceProcess
+from shared.runtime.processes import ServiceProcess
+from shared.sim import make_env
+from shared.wire.inference_client import InferenceClient
 
 CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.slow

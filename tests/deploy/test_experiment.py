@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from deploy.evaluation import Evaluation, operator_share, wilson
 from deploy.experiment_report import PAPER, STRATEGIES, RunResult, TrainingStats, shape_check, write_report
-from shared.schemas.transition import EpisodeSummary
+from shared.evaluation.remote import Evaluation, operator_share, wilson
+from shared.wire.schemas.transition import EpisodeSummary
 
 TASKS = ("cube_in_bin", "block_on_mat")
 
@@ -135,7 +135,7 @@ def test_report_says_when_every_policy_failed(tmp_path: Path) -> None:
 def test_tiny_experiment_on_the_real_stack(tmp_path: Path) -> None:
     """Random-init VLWA, one task, 2 episodes per strategy, 2 seeds: all four strategies end in the report."""
     from deploy.experiment import main
-    from shared.testing.rl_stack import generate_demos
+    from deploy.rl_stack import generate_demos
     from shared.vlwa import VLWAPolicy
 
     checkpoint = tmp_path / "random-init"

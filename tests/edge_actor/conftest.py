@@ -18,11 +18,11 @@ import uvicorn
 from pydantic import SecretStr
 
 from services.edge_actor.settings import EdgeSettings
-from shared.embodiments import get_embodiment
-from shared.schemas.transition import EpisodeSummary, ObsRef, Transition
-from shared.settings import RedisSettings, SecretSettings, ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.waiting import wait_until
+from shared.core.embodiments import get_embodiment
+from shared.runtime.ports import free_port
+from shared.runtime.waiting import wait_until
+from shared.wire.schemas.transition import EpisodeSummary, ObsRef, Transition
+from shared.wire.settings import RedisSettings, SecretSettings, ZenohSettings
 
 # The networks are small: several torch threads on a shared machine only contend (10x slower here).
 torch.set_num_threads(1)
@@ -86,7 +86,7 @@ def demo_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two scripted-expert episodes of arm7 cube_in_bin, recorded by the real simulator."""
     out = tmp_path_factory.mktemp("demos")
     subprocess.run(
-        [sys.executable, "-m", "services.sim_env.generate", "--source", "arm7", "--task", "cube_in_bin",
+        [sys.executable, "-m", "shared.sim.generate", "--source", "arm7", "--task", "cube_in_bin",
          "--split", "seen", "--episodes", "2", "--out", str(out), "--seed", "3"],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip

@@ -10,10 +10,10 @@ import pytest
 from services.edge_actor.demos import decision_steps, demo_rows, recorded_phase
 from services.edge_actor.gating import PhaseGate
 from services.edge_actor.labels import Label
-from shared.chunks import canonicalize_chunk
-from shared.embodiments import get_embodiment
+from shared.core.chunks import canonicalize_chunk
+from shared.core.embodiments import get_embodiment
 from shared.recording import read_episode
-from shared.residual import ResidualConfig
+from shared.vlwa.residual import ResidualConfig
 
 
 def test_scripted_demonstrations_go_through_the_rollout_phases_in_order(demo_dir: Path) -> None:

@@ -10,10 +10,10 @@ import pytest
 import redis
 
 from services.edge_actor.forwarder import Forwarder, SegmentTracker
-from shared.schemas.forwarding import FORWARDED_SET, GROUP, STREAM, InterventionSegment, parse_entry
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.settings import RedisSettings
-from shared.testing.redis_server import RedisServer
+from shared.runtime.redis_server import RedisServer
+from shared.wire.schemas.forwarding import FORWARDED_SET, GROUP, STREAM, InterventionSegment, parse_entry
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.settings import RedisSettings
 
 
 def consume(client: redis.Redis, consumer: str = "c1", pending: bool = False) -> list[tuple[bytes, dict]]:

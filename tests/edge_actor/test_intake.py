@@ -13,13 +13,13 @@ import zenoh
 from services.edge_actor.gating import PhaseGate
 from services.edge_actor.intake import Intake
 from services.edge_actor.replay import Row
-from shared import codec, keys
-from shared.chunks import canonicalize_state
-from shared.embodiments import get_embodiment
-from shared.residual import ResidualConfig
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.transport import publish
+from shared.core.chunks import canonicalize_state
+from shared.core.embodiments import get_embodiment
+from shared.vlwa.residual import ResidualConfig
+from shared.wire import codec, keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.transport import publish
 
 EDGE = "edge-0"
 

@@ -19,7 +19,7 @@ from services.edge_actor.checkpoint import (
 )
 from services.edge_actor.replay import ReplayBuffer, Row
 from services.edge_actor.td3 import TD3, TD3Config, to_batch
-from shared.residual import ResidualConfig, interpolation_matrix
+from shared.vlwa.residual import ResidualConfig, interpolation_matrix
 
 CFG = ResidualConfig(embedding_dim=8, horizon=4, dims=(0, 1), knots=2, hidden=(64, 64), bound=0.05)
 TARGET = np.array([[0.6, -0.4], [0.6, -0.4]]) * CFG.bound  # the best residual (both knots)

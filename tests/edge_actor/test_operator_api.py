@@ -13,12 +13,12 @@ import zenoh
 from pydantic import TypeAdapter
 
 from services.edge_actor.audit import audit_key
-from shared import codec, keys
-from shared.schemas.forwarding import STREAM, parse_entry
-from shared.schemas.operator import OperatorCommand
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.settings import RedisSettings
-from shared.transport import publish, watch_presence
+from shared.wire import codec, keys
+from shared.wire.schemas.forwarding import STREAM, parse_entry
+from shared.wire.schemas.operator import OperatorCommand
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.settings import RedisSettings
+from shared.wire.transport import publish, watch_presence
 
 if TYPE_CHECKING:
     from conftest import EdgeServer

@@ -22,23 +22,23 @@ import redis
 import zenoh
 
 from deploy.zenoh_router import open_router
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import codec, keys
-from shared.artifacts import ArtifactStore, bundle
-from shared.embodiments import get_embodiment
-from shared.inference_client import InferenceClient
+from shared.core.embodiments import get_embodiment
 from shared.recording import read_episode
-from shared.residual import ResidualConfig
-from shared.schemas.forwarding import GROUP, STREAM, parse_entry
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.transition import EpisodeSummary, ObsRef, Transition
-from shared.settings import ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
-from shared.transport import open_session, publish
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
 from shared.vlwa import VLWAPolicy
+from shared.vlwa.residual import ResidualConfig
+from shared.weights.artifacts import ArtifactStore, bundle
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import codec, keys
+from shared.wire.inference_client import InferenceClient
+from shared.wire.schemas.forwarding import GROUP, STREAM, parse_entry
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.transition import EpisodeSummary, ObsRef, Transition
+from shared.wire.settings import ZenohSettings
+from shared.wire.transport import open_session, publish
 
 pytestmark = pytest.mark.slow
 

@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.residual import (
+from shared.vlwa.residual import (
     ResidualActor,
     ResidualConfig,
     apply_residual,

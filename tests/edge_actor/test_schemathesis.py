@@ -20,9 +20,9 @@ from hypothesis import strategies as st
 from schemathesis.checks import negative_data_rejection, positive_data_acceptance
 from schemathesis.generation import GenerationMode
 
-from shared import keys
-from shared.schemas.transition import Transition
-from shared.transport import publish
+from shared.wire import keys
+from shared.wire.schemas.transition import Transition
+from shared.wire.transport import publish
 from tests.fuzzing import call_and_validate
 
 if TYPE_CHECKING:

@@ -1,7 +1,7 @@
-from shared.canonical import CANONICAL_DIM, SLOTS, slot
+from shared.core.canonical import CANONICAL_DIM, SLOTS, slot
 
 # The paper's Table "Detailed layout of the 130-dimensional canonical state-action representation",
-# transcribed independently of shared/canonical.py.
+# transcribed independently of shared/core/canonical.py.
 PAPER_TABLE = {
     "left.arm_joints": (0, 7),
     "left.ee_pose": (7, 13),

@@ -4,10 +4,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from shared import geometry as g
-from shared.canonical import SLOTS
-from shared.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunk, decanonicalize_chunks
-from shared.embodiments import get_embodiment
+from shared.core import geometry as g
+from shared.core.canonical import SLOTS
+from shared.core.chunks import canonicalize_chunk, canonicalize_state, decanonicalize_chunk, decanonicalize_chunks
+from shared.core.embodiments import get_embodiment
 
 
 def _random_native(rng: np.random.Generator, emb_name: str, H: int) -> tuple[np.ndarray, np.ndarray]:

@@ -4,8 +4,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from shared.canonical import CANONICAL_DIM, SLOTS
-from shared.embodiments import EMBODIMENTS, get_embodiment
+from shared.core.canonical import CANONICAL_DIM, SLOTS
+from shared.core.embodiments import EMBODIMENTS, get_embodiment
 
 finite = st.floats(-10, 10, allow_nan=False, width=32)
 

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from shared import geometry as g
+from shared.core import geometry as g
 
 vec3 = arrays(np.float64, 3, elements=st.floats(-3, 3, allow_nan=False))
 quat_raw = arrays(np.float64, 4, elements=st.floats(-1, 1, allow_nan=False))

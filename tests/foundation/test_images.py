@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from shared.images import ImageDecodeError, decode_image, encode_image
-from shared.schemas import ImageData
+from shared.wire.images import ImageDecodeError, decode_image, encode_image
+from shared.wire.schemas import ImageData
 
 
 def _png_claiming(width: int, height: int) -> bytes:

@@ -4,9 +4,9 @@ import contextlib
 
 import redis
 
-from shared.redis_client import connect
-from shared.settings import RedisSettings
-from shared.testing.redis_server import RedisServer
+from shared.runtime.redis_server import RedisServer
+from shared.wire.redis_client import connect
+from shared.wire.settings import RedisSettings
 
 
 def test_acknowledged_writes_survive_sigkill(redis_server: RedisServer, redis_settings: RedisSettings) -> None:

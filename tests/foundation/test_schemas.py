@@ -7,8 +7,8 @@ import pytest
 from PIL import Image
 from pydantic import TypeAdapter, ValidationError
 
-from shared import codec
-from shared.schemas import (
+from shared.wire import codec
+from shared.wire.schemas import (
     ActRequest,
     EpisodeSummary,
     Heartbeat,
@@ -20,7 +20,7 @@ from shared.schemas import (
     WeightAnnouncement,
     WeightManifest,
 )
-from shared.signing import SignatureError, sha256_bytes, sign, verify
+from shared.wire.signing import SignatureError, sha256_bytes, sign, verify
 
 
 def _png(h: int = 64, w: int = 64) -> bytes:

@@ -9,9 +9,9 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel
 
-from shared import codec, keys
-from shared.schemas import NDArray
-from shared.transport import Presence, Subscription, publish, watch_presence
+from shared.wire import codec, keys
+from shared.wire.schemas import NDArray
+from shared.wire.transport import Presence, Subscription, publish, watch_presence
 
 
 class Probe(BaseModel):

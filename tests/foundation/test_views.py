@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from shared.views import VIEW_ORDER, composite, preprocess_view, split, view_present
+from shared.core.views import VIEW_ORDER, composite, preprocess_view, split, view_present
 
 
 def test_order_and_zero_image_for_missing_view() -> None:

@@ -15,20 +15,20 @@ import uvicorn
 import zenoh
 from pydantic import SecretStr
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
 from services.inference.app import create_app
 from services.inference.runtime import Runtime
 from services.inference.settings import InferenceSettings
-from shared import codec, keys, redis_client
-from shared.artifacts import ArtifactStore, bundle
-from shared.embodiments import get_embodiment
-from shared.schemas.manifest import WeightAnnouncement, WeightManifest
-from shared.settings import RedisSettings, SecretSettings, ZenohSettings
-from shared.signing import sha256_bytes, sign, sign_announcement
-from shared.testing.ports import free_port
-from shared.testing.waiting import wait_until
+from shared.core.embodiments import get_embodiment
+from shared.runtime.ports import free_port
+from shared.runtime.waiting import wait_until
 from shared.vlwa import VLWAPolicy
+from shared.weights.artifacts import ArtifactStore, bundle
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import codec, keys, redis_client
+from shared.wire.schemas.manifest import WeightAnnouncement, WeightManifest
+from shared.wire.settings import RedisSettings, SecretSettings, ZenohSettings
+from shared.wire.signing import sha256_bytes, sign, sign_announcement
 
 KEY = b"inference-test-key"
 S = 64

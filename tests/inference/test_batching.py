@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from shared.embodiments import get_embodiment
-from shared.inference_client import AsyncInferenceClient, InferenceClient, InferenceError, build_request
-from shared.schemas.act import ActResponse
+from shared.core.embodiments import get_embodiment
 from shared.vlwa import VLWAPolicy
+from shared.wire.inference_client import AsyncInferenceClient, InferenceClient, InferenceError, build_request
+from shared.wire.schemas.act import ActResponse
 from tests.inference.conftest import LiveServer, random_state, random_views
 
 EMBODIMENTS = ("arm7", "biarm", "human")

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from shared.inference_client import MSGPACK, build_request
+from shared.wire.inference_client import MSGPACK, build_request
 from tests.inference.conftest import LiveServer, random_state, random_views
 
 

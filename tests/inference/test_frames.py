@@ -8,8 +8,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from services.inference.frames import native_to_world, rigid_transform_error
-from shared.embodiments import EMBODIMENTS, get_embodiment
-from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.core.embodiments import EMBODIMENTS, get_embodiment
+from shared.core.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
 
 finite = st.floats(-2.0, 2.0, allow_nan=False)
 vec3 = arrays(np.float64, 3, elements=finite)

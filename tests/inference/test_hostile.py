@@ -15,10 +15,10 @@ from services.inference.errors import ActError
 from services.inference.inputs import decode_views, make_job
 from services.inference.serving import Served
 from services.inference.wire import parse_act_request
-from shared import codec
-from shared.geometry import axis_angle_to_matrix, make_pose
-from shared.inference_client import MSGPACK, build_request
+from shared.core.geometry import axis_angle_to_matrix, make_pose
 from shared.vlwa import VLWAPolicy
+from shared.wire import codec
+from shared.wire.inference_client import MSGPACK, build_request
 from tests.inference.conftest import LiveServer, random_views
 
 VALID = build_request(

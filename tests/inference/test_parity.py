@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared import codec
-from shared.inference_client import MSGPACK, InferenceClient, build_request
-from shared.schemas.act import ActResponse
+from shared.wire import codec
+from shared.wire.inference_client import MSGPACK, InferenceClient, build_request
+from shared.wire.schemas.act import ActResponse
 from tests.inference.conftest import LiveServer, random_state, random_views
 
 

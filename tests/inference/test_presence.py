@@ -7,10 +7,10 @@ from collections.abc import Callable
 
 import zenoh
 
-from services.central_learner.publisher import WeightPublisher
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.transport import Subscription, watch_presence
+from shared.weights.publisher import WeightPublisher
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.transport import Subscription, watch_presence
 from tests.inference.conftest import LiveServer, wait_until
 
 

@@ -11,10 +11,10 @@ import httpx
 import numpy as np
 import pytest
 
-from services.central_learner.publisher import WeightPublisher
-from shared.inference_client import InferenceClient, InferenceError
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.weights.publisher import WeightPublisher
+from shared.wire.inference_client import InferenceClient, InferenceError
 from tests.inference.conftest import KEY, random_state, random_views, wait_until
 
 

@@ -1,4 +1,4 @@
-"""The residual adapter interface (`shared.residual`): starts at the base policy, bounded, round-trips as a blob."""
+"""The residual adapter (`shared.vlwa.residual`): starts at the base policy, bounded, round-trips as a blob."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.artifacts import bundle_files
-from shared.canonical import CANONICAL_DIM
-from shared.embodiments import get_embodiment
-from shared.residual import ResidualActor, ResidualConfig, apply_residual, from_blob, interpolation_matrix, to_blob
+from shared.core.canonical import CANONICAL_DIM
+from shared.core.embodiments import get_embodiment
+from shared.vlwa.residual import ResidualActor, ResidualConfig, apply_residual, from_blob, interpolation_matrix, to_blob
+from shared.weights.artifacts import bundle_files
 
 
 def inputs(rng: np.random.Generator, B: int = 3, H: int = 16, E: int = 128) -> tuple[np.ndarray, ...]:

@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 from schemathesis.checks import positive_data_acceptance
 from schemathesis.generation import GenerationMode
 
-from shared import codec
-from shared.inference_client import MSGPACK
+from shared.wire import codec
+from shared.wire.inference_client import MSGPACK
 from tests.fuzzing import call_and_validate
 from tests.inference.conftest import LiveServer
 

@@ -14,16 +14,16 @@ import numpy as np
 import torch
 import zenoh
 
-from services.central_learner.publisher import WeightPublisher
-from shared import codec, keys
-from shared.embodiments import get_embodiment
-from shared.inference_client import MSGPACK, InferenceClient, build_request
-from shared.residual import ResidualActor, ResidualConfig, apply_residual, to_blob
-from shared.schemas.manifest import WeightManifest
-from shared.signing import sha256_bytes, sign, sign_announcement
+from shared.core.embodiments import get_embodiment
 from shared.testing.weight_node import fake_checkpoint
-from shared.transport import publish
 from shared.vlwa import VLWAPolicy
+from shared.vlwa.residual import ResidualActor, ResidualConfig, apply_residual, to_blob
+from shared.weights.publisher import WeightPublisher
+from shared.wire import codec, keys
+from shared.wire.inference_client import MSGPACK, InferenceClient, build_request
+from shared.wire.schemas.manifest import WeightManifest
+from shared.wire.signing import sha256_bytes, sign, sign_announcement
+from shared.wire.transport import publish
 from tests.inference.conftest import KEY, LiveServer, random_state, random_views, wait_until
 
 

@@ -13,13 +13,13 @@ import httpx
 import pytest
 import torch
 
-from shared import keys
-from shared.artifacts import bundle
-from shared.schemas.heartbeat import Heartbeat
-from shared.settings import ZenohSettings
-from shared.testing.rl_stack import RLStack
-from shared.transport import Subscription, open_session
+from deploy.rl_stack import RLStack
 from shared.vlwa import VLWAPolicy
+from shared.weights.artifacts import bundle
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.settings import ZenohSettings
+from shared.wire.transport import Subscription, open_session
 
 torch.set_num_threads(1)  # the services share two cores with the test
 

@@ -18,10 +18,10 @@ import pytest
 import redis
 import zenoh
 
+from deploy.zenoh_router import start_router
 from services.edge_actor.forwarder import Forwarder
-from shared import codec, keys
-from shared.schemas.forwarding import GROUP, STREAM, InterventionSegment
-from shared.testing.stack import start_router
+from shared.wire import codec, keys
+from shared.wire.schemas.forwarding import GROUP, STREAM, InterventionSegment
 from tests.reliability.conftest import ROLES, Loop
 
 pytestmark = pytest.mark.slow

@@ -17,16 +17,17 @@ import zenoh
 from fastapi import FastAPI, Header, HTTPException
 from pydantic import BaseModel
 
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.operator import Release, Takeover
-from shared.schemas.transition import EpisodeSummary, Transition
-from shared.settings import ZenohSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.stack import start_inference, start_router
-from shared.testing.waiting import wait_until
-from shared.transport import Subscription, open_session, publish
+from deploy.zenoh_router import start_router
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.waiting import wait_until
+from shared.testing.stack import start_inference
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.operator import Release, Takeover
+from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.settings import ZenohSettings
+from shared.wire.transport import Subscription, open_session, publish
 
 ROOT = Path(__file__).parents[2]
 OPERATOR_TOKEN = "rollout-test-operator"

@@ -13,7 +13,7 @@ import pytest
 
 from services.sim_env.rollout.recorder import EpisodeRecorder, recover_leftovers, sidecar_path
 from shared.recording import EpisodeMeta, Outcome, Step, load_dataset, partial_path, read_episode
-from shared.schemas.transition import EpisodeSummary
+from shared.wire.schemas.transition import EpisodeSummary
 
 META = EpisodeMeta(
     source="edge-0", embodiment="arm7", task="cube_in_bin", views=("head", "right"), image_size=64, dt=0.1,

@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from shared.schemas.transition import Transition
-from shared.testing.stack import start_inference, start_router
+from deploy.zenoh_router import start_router
+from shared.testing.stack import start_inference
+from shared.wire.schemas.transition import Transition
 from tests.rollout.conftest import ROOT, Edge, Stack, wait_until
 
 pytestmark = pytest.mark.slow

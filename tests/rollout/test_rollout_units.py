@@ -13,13 +13,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from services.sim_env import TASKS, make_env
-from services.sim_env.expert import Expert
 from services.sim_env.rollout.control import ControlState
 from services.sim_env.rollout.operator import EdgeOperatorAPI, SimOperator, outside_workspace
 from services.sim_env.rollout.reward import decision_reward
 from services.sim_env.rollout.slot import episode_seed
-from services.sim_env.rollout.stages import PHASES, TASK_STAGES, current_phase, phase_of, resume_segment
 from services.sim_env.rollout.transitions import (
     DEFAULT_RESIDUAL_DIMS,
     DecisionStart,
@@ -28,9 +25,12 @@ from services.sim_env.rollout.transitions import (
     knot_residual,
 )
 from services.sim_env.settings import OperatorSettings, SimSettings
-from shared.residual import ResidualActor, ResidualConfig, interpolation_matrix
-from shared.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
-from shared.schemas.transition import ObsRef, Transition
+from shared.sim import TASKS, make_env
+from shared.sim.expert import Expert
+from shared.sim.stages import PHASES, TASK_STAGES, current_phase, phase_of, resume_segment
+from shared.vlwa.residual import ResidualActor, ResidualConfig, interpolation_matrix
+from shared.wire.schemas.operator import Correction, EmergencyStop, Label, Pause, Release, Resume, Takeover
+from shared.wire.schemas.transition import ObsRef, Transition
 
 ARM = 14
 

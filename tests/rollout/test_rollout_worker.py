@@ -15,24 +15,24 @@ import pytest
 import torch
 import zenoh
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
 from services.sim_env.rollout.recorder import sidecar_path
-from services.sim_env.rollout.stages import PHASES
 from services.sim_env.rollout.transitions import DEFAULT_RESIDUAL_DIMS
-from shared import keys, redis_client
-from shared.artifacts import ArtifactStore
-from shared.canonical import slot
-from shared.chunks import canonicalize_state
-from shared.embodiments import get_embodiment
+from shared.core.canonical import slot
+from shared.core.chunks import canonicalize_state
+from shared.core.embodiments import get_embodiment
 from shared.recording import partial_path, read_episode
-from shared.residual import ResidualActor, ResidualConfig, apply_residual, to_blob
-from shared.schemas.operator import Correction, EmergencyStop, Release, Resume, Takeover
-from shared.settings import RedisSettings
-from shared.testing.processes import ServiceProcess
-from shared.testing.redis_server import RedisServer
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.redis_server import RedisServer
+from shared.sim.stages import PHASES
 from shared.testing.stack import MANIFEST_KEY
-from shared.transport import watch_presence
+from shared.vlwa.residual import ResidualActor, ResidualConfig, apply_residual, to_blob
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import keys, redis_client
+from shared.wire.schemas.operator import Correction, EmergencyStop, Release, Resume, Takeover
+from shared.wire.settings import RedisSettings
+from shared.wire.transport import watch_presence
 from tests.rollout.conftest import Edge, OperatorAPI, Stack, wait_until
 
 pytestmark = pytest.mark.slow

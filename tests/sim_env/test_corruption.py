@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.sim_env.corruption import KINDS, Clip, Context, CorruptionSpec, assign, corrupt, corruption_rng
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.recording import EpisodeMeta, EpisodeWriter, Step, read_episode
+from shared.sim.corruption import KINDS, Clip, Context, CorruptionSpec, assign, corrupt, corruption_rng
 
 T = 40
 S = 8

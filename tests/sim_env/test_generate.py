@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.sim_env.corruption import GROUND_TRUTH_KEY, CorruptionSpec
-from services.sim_env.generate import GenerateConfig, generate, main
-from services.sim_env.human import active_config
-from shared.canonical import slot
-from shared.embodiments import get_embodiment
+from shared.core.canonical import slot
+from shared.core.embodiments import get_embodiment
 from shared.recording import load_dataset, read_episode
 from shared.recording import schema as fmt
+from shared.sim.corruption import GROUND_TRUTH_KEY, CorruptionSpec
+from shared.sim.generate import GenerateConfig, generate, main
+from shared.sim.human import active_config
 
 
 def _config(out: Path, source: str = "arm7", **kw: object) -> GenerateConfig:

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from services.sim_env import ENV_IDS, TASKS, make_env
-from services.sim_env.human import HUMAN_TASKS, BoundHuman, EstimatorConfig
-from services.sim_env.human.robot import SIDE
-from services.sim_env.registration import env_id
+from shared.sim import ENV_IDS, TASKS, make_env
+from shared.sim.human import HUMAN_TASKS, BoundHuman, EstimatorConfig
+from shared.sim.human.robot import SIDE
+from shared.sim.registration import env_id
 
 
 def test_human_envs_are_registered_for_the_pnp_easy_tasks() -> None:

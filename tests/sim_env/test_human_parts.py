@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.sim_env.human.estimator import EstimatorConfig, PoseEstimator, draw_quality
-from services.sim_env.human.hand import CLOSED_TIPS, OPEN_TIPS, closure_of, fingertips
-from services.sim_env.human.head import HeadMotion, head_pose
-from services.sim_env.human.robot import T_TOOL_WRIST, T_WRIST_TOOL
-from shared.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.core.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.sim.human.estimator import EstimatorConfig, PoseEstimator, draw_quality
+from shared.sim.human.hand import CLOSED_TIPS, OPEN_TIPS, closure_of, fingertips
+from shared.sim.human.head import HeadMotion, head_pose
+from shared.sim.human.robot import T_TOOL_WRIST, T_WRIST_TOOL
 
 
 @settings(max_examples=50, deadline=None)

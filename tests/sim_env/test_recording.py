@@ -14,7 +14,7 @@ from hypothesis.extra import numpy as hnp
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.recording import (
     EpisodeMeta,
     EpisodeReadError,

@@ -8,12 +8,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from services.sim_env import execute_chunk, make_env
-from services.sim_env.ik import ArmIK
-from services.sim_env.robots import ELBOW_OUT, HOME_JOINTS
-from services.sim_env.tasks.primitives import top_down
-from shared.chunks import canonicalize_chunk
-from shared.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.core.chunks import canonicalize_chunk
+from shared.core.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.sim import execute_chunk, make_env
+from shared.sim.ik import ArmIK
+from shared.sim.robots import ELBOW_OUT, HOME_JOINTS
+from shared.sim.tasks.primitives import top_down
 
 
 def test_ik_tracks_a_moving_target_and_never_jumps() -> None:

@@ -9,8 +9,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
-from services.sim_env import TASKS, make_env
-from services.sim_env.env import TandemEnv
+from shared.sim import TASKS, make_env
+from shared.sim.env import TandemEnv
 
 ROBOT_ENVS = [(e, t) for t, spec in TASKS.items() for e in spec.embodiments if e in ("arm7", "biarm")]
 

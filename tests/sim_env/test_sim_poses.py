@@ -1,4 +1,4 @@
-"""The hot-path pose conversions equal the foundation's (shared.geometry)."""
+"""The hot-path pose conversions equal the foundation's (shared.core.geometry)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from services.sim_env.poses import pose6, rotvec_quat
-from services.sim_env.tasks.base import Sim
-from shared.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.core.geometry import axis_angle_to_matrix, make_pose, matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.sim.physics import Sim
+from shared.sim.poses import pose6, rotvec_quat
 
 vec6 = arrays(np.float64, 6, elements=st.floats(-3.0, 3.0))
 

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from services.sim_env import ENV_IDS, TASKS, make_env
-from services.sim_env.registration import env_id
-from services.sim_env.tasks import CATEGORIES
+from shared.sim import ENV_IDS, TASKS, make_env
+from shared.sim.registration import env_id
+from shared.sim.tasks import CATEGORIES
 
 
 def test_registry_covers_every_task_and_category() -> None:

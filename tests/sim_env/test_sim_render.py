@@ -10,10 +10,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.sim_env import make_env
-from services.sim_env.render import MultiViewRenderer
-from shared.geometry import matrix_to_pose6
-from shared.views import VIEW_ORDER
+from shared.core.geometry import matrix_to_pose6
+from shared.core.views import VIEW_ORDER
+from shared.sim import make_env
+from shared.sim.render import MultiViewRenderer
 
 
 @pytest.mark.parametrize(("embodiment", "views"), [("arm7", ("head", "right")), ("biarm", ("head", "left", "right"))])

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from services.sim_env import expert_report, snapshots
+from shared.sim import expert_report, snapshots
 
 
 def test_expert_report_writes_rows(tmp_path: Path, capsys) -> None:

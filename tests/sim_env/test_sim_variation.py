@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.sim_env import TASKS
-from services.sim_env.expert import interpolate_pose, min_jerk
-from services.sim_env.tasks.primitives import nearest_yaw, top_down
-from services.sim_env.variation import (
+from shared.sim import TASKS
+from shared.sim.expert import interpolate_pose, min_jerk
+from shared.sim.tasks.primitives import nearest_yaw, top_down
+from shared.sim.variation import (
     NEAR_MARGIN,
     SEEN_COLOURS,
     SEEN_CONTAINER_COLOURS,

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 import yaml
 
-from services.sim_env.generate import GenerateConfig, generate
+from shared.sim.generate import GenerateConfig, generate
 
 S = 32
 

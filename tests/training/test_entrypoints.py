@@ -12,12 +12,12 @@ import pytest
 
 from services.central_learner import ablations, evaluate, train
 from services.central_learner.dataset import SampleRef, TrainingSet
-from services.central_learner.evaluation.outer import HarnessEvaluate
 from services.central_learner.training.finetune import Stage3Finetune
 from services.central_learner.training.recipe import OptimConfig, RecipeError
+from shared.evaluation.outer import HarnessEvaluate
 from shared.recording import episode_files
-from shared.schemas.manifest import DataSummary
 from shared.vlwa import VLWAPolicy
+from shared.wire.schemas.manifest import DataSummary
 from tests.training.conftest import S, tiny_recipe, write_recipe
 
 

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from services.central_learner.evaluation.trials import relative_chunk
 from services.central_learner.training.samples import chunk_target
-from services.sim_env import execute_chunk, make_env
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
+from shared.evaluation.trials import relative_chunk
 from shared.recording import read_episode
+from shared.sim import execute_chunk, make_env
 from shared.vlwa.action_space import ActionSpace
 
 

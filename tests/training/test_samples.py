@@ -19,9 +19,9 @@ from services.central_learner.training.vqa import (
     questions,
     relation,
 )
-from shared.canonical import slot
-from shared.chunks import decanonicalize_chunk
-from shared.embodiments import get_embodiment
+from shared.core.canonical import slot
+from shared.core.chunks import decanonicalize_chunk
+from shared.core.embodiments import get_embodiment
 from shared.recording import episode_files, read_episode
 from shared.vlwa.action_space import ActionSpace
 
@@ -112,7 +112,7 @@ def test_vqa_samples_carry_question_and_answer(arm7_episode) -> None:
 
 
 def test_holding_spans_of_every_task() -> None:
-    from services.sim_env import TASKS
+    from shared.sim import TASKS
 
     spans = {name: holding_spans(spec.subtasks) for name, spec in TASKS.items()}
     assert spans["cube_in_bin"] == [("the cube", 0, 1)]

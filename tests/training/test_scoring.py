@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.central_learner.evaluation.harness import HarnessConfig, run_benchmark
-from services.central_learner.evaluation.scoring import TrialResult, headline, report
-from services.central_learner.evaluation.trials import ExpertController, run_trial
+from shared.evaluation.harness import HarnessConfig, run_benchmark
+from shared.evaluation.scoring import TrialResult, headline, report
+from shared.evaluation.trials import ExpertController, run_trial
 
 
 def _trial(task: str, category: str, split: str, score: float, seed: int = 0) -> TrialResult:
@@ -54,7 +54,7 @@ def test_expert_controller_scores_100(tmp_path: Path) -> None:
 
 
 def test_a_controller_that_does_nothing_scores_0() -> None:
-    from services.sim_env import make_env
+    from shared.sim import make_env
 
     class Still:
         def reset(self, env, seed):

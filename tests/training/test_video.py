@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from services.central_learner.evaluation.video import frame_sheet, write_gif
+from shared.evaluation.video import frame_sheet, write_gif
 
 
 def test_a_frame_sheet_holds_evenly_spaced_frames_in_order(tmp_path: Path) -> None:

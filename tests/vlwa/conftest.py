@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.vlwa import VLWAPolicy
 from shared.vlwa.observation import Observation
 from shared.vlwa.text import TextTokenizer

@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.views import composite
+from shared.core.views import composite
 from shared.vlwa import TrainSample
 from shared.vlwa.config import VisionConfig, VLMConfig
 from shared.vlwa.observation import SpatialSoftmax, VisionEncoder, present_views, split_views, stack_observations

@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from shared.artifacts import bundle, read_bundle
-from shared.canonical import slot as slot_slice
-from shared.chunks import canonicalize_chunk
-from shared.embodiments import EMBODIMENTS, get_embodiment
-from shared.geometry import matrix_to_pose6, pose6_to_matrix
-from shared.views import composite
+from shared.core.canonical import slot as slot_slice
+from shared.core.chunks import canonicalize_chunk
+from shared.core.embodiments import EMBODIMENTS, get_embodiment
+from shared.core.geometry import matrix_to_pose6, pose6_to_matrix
+from shared.core.views import composite
 from shared.vlwa import ActRequest, PolicyConfig, PolicyInfo, TrainSample, VLWAPolicy
 from shared.vlwa.config import WMConfig
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer, QuantileStats
 from shared.vlwa.wm import LACWM
+from shared.weights.artifacts import bundle, read_bundle
 
 INSTRUCTION = "pick up the red cube and place it in the bin"
 

@@ -10,15 +10,15 @@ import httpx
 import pytest
 import zenoh
 
-from services.central_learner.publisher import WeightPublisher
-from services.central_learner.registry import WeightRegistry
-from shared import redis_client
-from shared.artifacts import ArtifactStore
-from shared.settings import RedisSettings
-from shared.testing.ports import free_port
-from shared.testing.processes import ServiceProcess
-from shared.testing.waiting import wait_until as _wait_until
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.runtime.waiting import wait_until as _wait_until
 from shared.testing.weight_node import fake_checkpoint, read_events
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.publisher import WeightPublisher
+from shared.weights.registry import WeightRegistry
+from shared.wire import redis_client
+from shared.wire.settings import RedisSettings
 
 KEY = b"test-manifest-key"
 ADMIN_TOKEN = "test-admin-token"

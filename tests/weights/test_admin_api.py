@@ -12,7 +12,7 @@ import uvicorn
 from pydantic import SecretStr
 
 from services.central_learner.admin_api import create_app
-from shared.testing.ports import free_port
+from shared.runtime.ports import free_port
 
 if TYPE_CHECKING:
     from conftest import SyncWorld  # the `world` fixture's type

@@ -11,7 +11,7 @@ import safetensors.numpy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.artifacts import (
+from shared.weights.artifacts import (
     ArtifactStore,
     BlobNotFoundError,
     BundleError,

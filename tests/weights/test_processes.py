@@ -13,12 +13,12 @@ import httpx
 import pytest
 import zenoh
 
-from services.central_learner.registry import WeightRegistry
-from shared import redis_client
-from shared.schemas.manifest import WeightManifest
-from shared.settings import RedisSettings
-from shared.testing.redis_server import RedisServer
-from shared.weight_sync import FollowerConfig, WeightFollower
+from shared.runtime.redis_server import RedisServer
+from shared.weights.follower import FollowerConfig, WeightFollower
+from shared.weights.registry import WeightRegistry
+from shared.wire import redis_client
+from shared.wire.schemas.manifest import WeightManifest
+from shared.wire.settings import RedisSettings
 
 if TYPE_CHECKING:
     from conftest import Node, WeightsService

@@ -2,11 +2,11 @@
 
 import pytest
 
-from services.central_learner.registry import RegistryError, UnknownVersionError, WeightRegistry
-from shared.artifacts import ArtifactStore
-from shared.schemas.manifest import DataSummary
-from shared.signing import verify
-from shared.testing.redis_server import RedisServer
+from shared.runtime.redis_server import RedisServer
+from shared.weights.artifacts import ArtifactStore
+from shared.weights.registry import RegistryError, UnknownVersionError, WeightRegistry
+from shared.wire.schemas.manifest import DataSummary
+from shared.wire.signing import verify
 
 
 def _candidate(

@@ -12,13 +12,13 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from services.central_learner.publisher import WeightPublisher
-from shared import keys
-from shared.artifacts import ArtifactStore, CorruptBlobError
-from shared.schemas.manifest import WeightManifest
-from shared.signing import sign, sign_announcement
-from shared.transport import publish
-from shared.weight_sync import FollowerConfig, WeightFollower
+from shared.weights.artifacts import ArtifactStore, CorruptBlobError
+from shared.weights.follower import FollowerConfig, WeightFollower
+from shared.weights.publisher import WeightPublisher
+from shared.wire import keys
+from shared.wire.schemas.manifest import WeightManifest
+from shared.wire.signing import sign, sign_announcement
+from shared.wire.transport import publish
 
 if TYPE_CHECKING:
     from conftest import SyncWorld  # the `world` fixture's type

@@ -15,9 +15,9 @@ from numpy.typing import NDArray
 
 from services.central_learner.curation.manifest import Source
 from services.central_learner.curation.visual import FrameStats, frame_stats
+from shared.core.views import VIEW_ORDER
 from shared.recording import Episode, EpisodeMeta, Outcome
 from shared.recording import schema as fmt
-from shared.views import VIEW_ORDER
 
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]

@@ -2,7 +2,7 @@
 
 The paper uses a V-JEPA 2 encoder with a Q-Former; we train our own small one on the corpus being
 curated (no downloaded weights): a convolutional denoising autoencoder on single multi-view frames
-(views side by side, `shared.views.composite`, downsampled). Frame latents are standardised by the
+(views side by side, `shared.core.views.composite`, downsampled). Frame latents are standardised by the
 training-set mean and spread (so the scene every episode shares does not dominate the cosine
 similarity), and an episode's embedding is [first frame, last frame, mean over its frames]: the
 scene as it was set up, what the episode left behind, and what happened in between, pooled so that

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.embodiments import get_embodiment
-from shared.geometry import axis_angle_to_matrix
+from shared.core.embodiments import get_embodiment
+from shared.core.geometry import axis_angle_to_matrix
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.central_learner.curation import metrics
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 
 F64 = NDArray[np.float64]
 

@@ -8,9 +8,9 @@ from pydantic import BaseModel, Field
 
 from services.central_learner.nodes import NodeView
 from services.central_learner.outer_loop import LoopStatus
-from services.central_learner.registry import CurrentPointer
 from services.central_learner.runtime import CentralRuntime
-from shared.schemas.manifest import DataSummary
+from shared.weights.registry import CurrentPointer
+from shared.wire.schemas.manifest import DataSummary
 
 MAX_VERSIONS = 50
 

@@ -14,7 +14,7 @@ from services.central_learner.training.recipe import GenerateJob
 
 def missing(job: GenerateJob, task: str) -> int:
     """How many of the job's episodes for `task` are not on disk yet (episode files are numbered)."""
-    from services.sim_env.generate import GenerateConfig, episode_path
+    from shared.sim.generate import GenerateConfig, episode_path
 
     config = GenerateConfig(
         source=job.source, task=task, episodes=job.episodes, out=job.out, split=job.split, seed=job.seed
@@ -24,7 +24,7 @@ def missing(job: GenerateJob, task: str) -> int:
 
 def run_jobs(jobs: tuple[GenerateJob, ...], progress: bool = True) -> dict[str, int]:
     """Generate every missing episode; returns "out/task" -> episodes written (two jobs may share a source)."""
-    from services.sim_env.generate import GenerateConfig, generate
+    from shared.sim.generate import GenerateConfig, generate
 
     written = {}
     for job in jobs:

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from services.central_learner.training.episodes import EpisodeRef, load
 from services.central_learner.training.samples import episode_samples
 from services.central_learner.training.vqa import corpus_for
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.vlwa import PolicyBatch, PolicyConfig, TrainSample, VLWAPolicy
 from shared.vlwa.action_space import ActionSpace
 from shared.vlwa.fast import FASTTokenizer
@@ -89,7 +89,7 @@ def collect(
 
 def task_corpus() -> list[str]:
     """Subtask labels of every registered task, so a tokenizer knows tasks its data did not show."""
-    from services.sim_env import TASKS
+    from shared.sim import TASKS
 
     return [label for spec in TASKS.values() for label in spec.subtasks]
 

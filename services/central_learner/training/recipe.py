@@ -84,7 +84,7 @@ class OptimConfig(_Frozen):
         ge=0,
         lt=1,
         description="decay of an exponential moving average of the weights, which the loop returns (0: off); "
-        "0.999 on stage 3 alone: +2.5 seen PnP-Easy over three seeds, inside the seed spread (training_probes_v8)",
+        "0.999 on stage 3 alone: +2.5 seen PnP-Easy over three seeds, inside the seed spread",
     )
 
 

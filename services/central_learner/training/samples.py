@@ -20,7 +20,7 @@ import numpy as np
 
 from services.central_learner.training.object_targets import target_offset
 from services.central_learner.training.vqa import QA, questions
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
 from shared.recording import Episode
 from shared.vlwa import TrainSample
 from shared.vlwa.action_space import ActionSpace

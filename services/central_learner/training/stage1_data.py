@@ -21,9 +21,9 @@ from tqdm import tqdm
 
 from services.central_learner.training.episodes import EpisodeRef, load
 from services.central_learner.training.samples import observation
-from shared.embodiments import get_embodiment
+from shared.core.embodiments import get_embodiment
+from shared.core.views import VIEW_ORDER
 from shared.recording import Episode
-from shared.views import VIEW_ORDER
 from shared.vlwa.frame_ae import FrameAutoencoder
 from shared.vlwa.lam import LatentActionModel
 from shared.vlwa.observation import Observation

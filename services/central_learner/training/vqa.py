@@ -11,7 +11,7 @@ What the recordings carry and the questions asked from it:
   (world cells, floor(metres / 0.02)), asked under the same condition, to ground the VLM's tokens in
   where things are. Stage-3 probes with these questions (and noisier demonstrations) ended their reach
   a median 0.7-1.5 cm from the cube on held-out layouts, against 2.6-3.5 cm with neither; their trial
-  success did not change (docs/results/training_probes_v4.md);
+  success did not change;
 - subtask flags (`subtasks_done`): "is the gripper holding the cube?" -> "yes" between the pick-up
   subtask of that object and the subtask that puts it down (its label names the same object), else "no";
 - the first unfinished subtask (`subtask_label`): "what is the next subtask?" -> its label.

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import RootModel
 
-from shared.canonical import CANONICAL_DIM
-from shared.schemas.operator import (
+from shared.core.canonical import CANONICAL_DIM
+from shared.wire.schemas.operator import (
     Correction,
     EmergencyStop,
     Label,

@@ -12,13 +12,14 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from services.sim_env.chunk import StepResult, iter_chunk
-from services.sim_env.generate import make_step, observe
+from services.sim_env.rollout.control import ControlState
+from services.sim_env.rollout.episode import EpisodeRun
+from services.sim_env.rollout.operator import SimOperator
 from services.sim_env.rollout.reward import decision_reward
 from services.sim_env.rollout.transitions import (
     DEFAULT_RESIDUAL_DIMS,
@@ -26,19 +27,33 @@ from services.sim_env.rollout.transitions import (
     canonical_of_native,
     knot_residual,
 )
-from shared.canonical import CANONICAL_DIM
-from shared.schemas.act import ActResponse
-from shared.schemas.transition import ObsRef, Transition
-
-if TYPE_CHECKING:
-    from services.sim_env.env import TandemEnv
-    from services.sim_env.rollout.slot import EnvSlot, EpisodeRun
+from services.sim_env.settings import SimSettings
+from shared.core.canonical import CANONICAL_DIM
+from shared.sim.chunk import StepResult, iter_chunk
+from shared.sim.env import TandemEnv
+from shared.sim.generate import make_step, observe
+from shared.wire.schemas.act import ActResponse
+from shared.wire.schemas.transition import ObsRef, Transition
 
 Mode = Literal["policy", "expert", "correction"]
 End = Literal["terminated", "truncated"]
 F32 = NDArray[np.float32]
 # A step source yields the env step's result and, when known without computing it, its canonical row.
 Steps = Iterator[tuple[StepResult, F32 | None]]
+
+
+class DecisionHost(Protocol):
+    """What a decision reads from the env slot that runs it (`slot.EnvSlot` is one)."""
+
+    env: TandemEnv
+    cfg: SimSettings
+    env_id: str
+    task: str
+    views: tuple[str, ...]
+    control: ControlState | None
+    operator: SimOperator | None
+
+    def interrupted(self, mode: Mode) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -58,7 +73,9 @@ def _native_steps(env: TandemEnv, actions: Iterator[NDArray[np.floating]]) -> St
         yield StepResult(*env.step(np.asarray(action, dtype=np.float32))), None
 
 
-def execute(slot: EnvSlot, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart) -> Decision | None:
+def execute(
+    slot: DecisionHost, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart
+) -> Decision | None:
     """Run one decision of `mode`; its transition (None if no step could run, e.g. a stop came first)."""
     env, cfg = slot.env, slot.cfg
     info0 = env.last_info

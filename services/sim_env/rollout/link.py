@@ -17,7 +17,7 @@ from collections import Counter, deque
 import zenoh
 from pydantic import BaseModel
 
-from shared.transport import publish
+from shared.wire.transport import publish
 
 log = logging.getLogger(__name__)
 

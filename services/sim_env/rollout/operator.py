@@ -28,14 +28,14 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel
 
-from services.sim_env.expert import Expert
-from services.sim_env.rollout.stages import resume_segment
 from services.sim_env.settings import OperatorSettings
-from services.sim_env.variation import WORKSPACE
-from shared.schemas.operator import Release, Takeover
+from shared.sim.expert import Expert
+from shared.sim.stages import resume_segment
+from shared.sim.variation import WORKSPACE
+from shared.wire.schemas.operator import Release, Takeover
 
 if TYPE_CHECKING:
-    from services.sim_env.env import TandemEnv
+    from shared.sim.env import TandemEnv
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The worker's side of `POST /act`: ask until answered, through inference restarts and missing adapters.
 
-`shared.inference_client.InferenceClient` already retries connection losses and 503s for a window; this
+`shared.wire.inference_client.InferenceClient` already retries connection losses and 503s for a window; this
 wraps it so that a rollout never gives up on a restarting service (the env simply waits, which a
 simulator can do for free) and never stops because its edge has not published a residual adapter yet:
 a request naming an adapter the service does not have (422) or cannot apply (409) is repeated without
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.inference_client import InferenceClient, InferenceError
-from shared.schemas.act import ActResponse
+from shared.wire.inference_client import InferenceClient, InferenceError
+from shared.wire.schemas.act import ActResponse
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ from mcap.writer import CompressionType, Writer
 
 from shared.recording import EpisodeMeta, EpisodeWriter, Outcome, Step, partial_path, read_episode
 from shared.recording import schema as fmt
-from shared.schemas.transition import EpisodeSummary
+from shared.wire.schemas.transition import EpisodeSummary
 
 log = logging.getLogger(__name__)
 

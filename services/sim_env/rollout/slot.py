@@ -14,33 +14,30 @@ import logging
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from services.sim_env import make_env
-from services.sim_env.generate import present_views
-from services.sim_env.registration import env_id as gym_env_id
 from services.sim_env.rollout.control import ControlState, ControlView
+from services.sim_env.rollout.episode import EpisodeRun
 from services.sim_env.rollout.execute import Decision, Mode, execute
 from services.sim_env.rollout.link import Link
 from services.sim_env.rollout.operator import EdgeOperatorAPI, ReleaseOutcome, SimOperator
 from services.sim_env.rollout.policy import PolicyLink
 from services.sim_env.rollout.recorder import EpisodeRecorder
-from services.sim_env.rollout.stages import current_phase
-from services.sim_env.rollout.transitions import DecisionStart, TransitionQueue
+from services.sim_env.rollout.transitions import DecisionStart
 from services.sim_env.settings import SimSettings
-from shared import keys
 from shared.recording import EpisodeMeta, Outcome
-from shared.schemas.act import ActResponse
-from shared.schemas.operator import Release
-from shared.schemas.transition import EpisodeSummary, Transition
-
-if TYPE_CHECKING:
-    from services.sim_env.env import TandemEnv
+from shared.sim import make_env
+from shared.sim.env import TandemEnv
+from shared.sim.generate import present_views
+from shared.sim.registration import env_id as gym_env_id
+from shared.sim.stages import current_phase
+from shared.wire import keys
+from shared.wire.schemas.act import ActResponse
+from shared.wire.schemas.operator import Release
+from shared.wire.schemas.transition import EpisodeSummary, Transition
 
 log = logging.getLogger(__name__)
 
@@ -51,26 +48,6 @@ _RELEASE_RETRY_S = 1.0
 def episode_seed(base: int, env_index: int, n: int) -> int:
     """Variation seed of episode `n` of env `env_index` (distinct across envs, episodes and base seeds)."""
     return int(np.random.SeedSequence([base, env_index, n]).generate_state(1)[0] & 0x7FFFFFFF)
-
-
-@dataclass
-class EpisodeRun:
-    """What one episode accumulates while it runs."""
-
-    episode_id: str
-    seed: int
-    recorder: EpisodeRecorder
-    started_at: datetime
-    recording: str
-    """the recording's path relative to the workers' data_dir (``<node_id>/<episode_id>.mcap``): the name
-    transitions and summaries carry, resolved by an edge whose recordings_dir is that data_dir"""
-    queue: TransitionQueue = field(default_factory=TransitionQueue)
-    decisions: int = 0
-    interventions: int = 0
-    intervention_steps: int = 0
-    last_intervention: bool = False
-    model_version: int = 0
-    residual_version: int | None = None
 
 
 class EnvSlot:

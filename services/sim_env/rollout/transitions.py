@@ -1,6 +1,6 @@
 """Building the `Transition`s a rollout worker streams: one per decision, sent once the next one is known.
 
-Field meanings (see `shared.schemas.transition.Transition`): ``state``, ``embedding``,
+Field meanings (see `shared.wire.schemas.transition.Transition`): ``state``, ``embedding``,
 ``reference_action`` (the VLWA chunk before any residual), ``subtask`` and ``phase`` describe the
 decision's start; ``executed_action`` is the canonical chunk actually executed (at most K rows: fewer
 when the episode ended or an operator command cut the chunk short), chunk-relative to that start;
@@ -17,10 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shared.canonical import slot
-from shared.chunks import canonicalize_chunk
-from shared.embodiments import Embodiment
-from shared.schemas.transition import Transition
+from shared.core.canonical import slot
+from shared.core.chunks import canonicalize_chunk
+from shared.core.embodiments import Embodiment
+from shared.wire.schemas.transition import Transition
 
 F32 = NDArray[np.float32]
 
@@ -29,12 +29,12 @@ DEFAULT_RESIDUAL_DIMS: tuple[int, ...] = (
     slot("right.gripper").start,
 )
 """Canonical dims the edge's residual acts on by default (right ee translation and gripper, as
-`shared.residual.ResidualConfig`), used to report the residual's low-dimensional action."""
+`shared.vlwa.residual.ResidualConfig`), used to report the residual's low-dimensional action."""
 
 
 def knot_interpolation(horizon: int, knots: int) -> NDArray[np.float64]:
     """(H, knots): chunk step i as the linear interpolation of knots spread evenly over the chunk
-    (the interpolation `shared.residual.ResidualActor.expand` applies)."""
+    (the interpolation `shared.vlwa.residual.ResidualActor.expand` applies)."""
     if knots == 1:
         return np.ones((horizon, 1))
     t = np.linspace(0.0, knots - 1, horizon)

@@ -20,10 +20,10 @@ from services.sim_env.rollout.link import Link
 from services.sim_env.rollout.recorder import recover_leftovers
 from services.sim_env.rollout.slot import EnvSlot
 from services.sim_env.settings import SimSettings
-from shared import keys
-from shared.schemas.heartbeat import Heartbeat
-from shared.schemas.operator import EmergencyStop, Pause, Resume
-from shared.transport import Presence, Subscription, open_session, publish
+from shared.wire import keys
+from shared.wire.schemas.heartbeat import Heartbeat
+from shared.wire.schemas.operator import EmergencyStop, Pause, Resume
+from shared.wire.transport import Presence, Subscription, open_session, publish
 
 log = logging.getLogger(__name__)
 
