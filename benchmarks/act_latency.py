@@ -37,8 +37,7 @@ import numpy as np
 import torch
 from act_common import ActWorld, Load, act_request, closed_loop, load_average, policy_blob
 
-from shared.vlwa import ActRequest as PolicyRequest
-from shared.vlwa import VLWAPolicy
+from shared.vlwa import PolicyRequest, VLWAPolicy
 
 CONCURRENCY = (1, 4, 16, 64)
 SWAP_CLIENTS = 16

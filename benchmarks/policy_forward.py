@@ -24,7 +24,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from shared.core.embodiments import get_embodiment
-from shared.vlwa import ActRequest, PolicyConfig, VLWAPolicy
+from shared.vlwa import PolicyConfig, PolicyRequest, VLWAPolicy
 
 TARGET_MS = 15.0
 
@@ -46,7 +46,7 @@ def matmul_gflops(m: int, k: int, n: int, repeats: int) -> float:
     return 2 * m * k * n / (np.median(ms) * 1e-3) / 1e9
 
 
-def requests(batch: int, seed: int = 0) -> list[ActRequest]:
+def requests(batch: int, seed: int = 0) -> list[PolicyRequest]:
     rng = np.random.default_rng(seed)
     names = ("arm7", "biarm", "human")
     out = []
@@ -54,20 +54,20 @@ def requests(batch: int, seed: int = 0) -> list[ActRequest]:
         emb = get_embodiment(names[i % 3] if batch > 1 else "arm7")
         views = {v: rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for v in emb.views}
         out.append(
-            ActRequest(
+            PolicyRequest(
                 views, "pick up the red cube and place it in the bin", rng.normal(size=emb.native_dim) * 0.1, emb.name
             )
         )
     return out
 
 
-def count_flops(policy: VLWAPolicy, reqs: list[ActRequest]) -> int:
+def count_flops(policy: VLWAPolicy, reqs: list[PolicyRequest]) -> int:
     with FlopCounterMode(display=False) as counter:
         policy.act_batch(reqs)
     return counter.get_total_flops()
 
 
-def stage_times(policy: VLWAPolicy, reqs: list[ActRequest], repeats: int) -> dict[str, float]:
+def stage_times(policy: VLWAPolicy, reqs: list[PolicyRequest], repeats: int) -> dict[str, float]:
     """Median ms of each stage of one batch of chunks (inputs, VLM, LAC-WM features, context, Euler loop)."""
     m = policy.model
     with torch.inference_mode():

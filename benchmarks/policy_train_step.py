@@ -6,8 +6,8 @@ Prints the machine's matmul throughput (one thread), the median process time of 
 backward, gradient clipping, AdamW, as `TrainLoop` runs it) on mini-batches drawn as the stage draws them,
 the marginal cost of each loss term (the step without it, subtracted from the whole step), the VLM's
 forward and backward alone and its vision encoder's, the optimiser's share, and what the stage's steps
-then cost here. The 60-CPU-minute budget of issue 6 is a property of the host as much as of the recipe
-(v14's host and v15's differ by a quarter per step): this prints the figures that tell two hosts apart.
+then cost here. A recipe's CPU-minute budget is a property of the host as much as of the recipe (two
+hosts measured here differed by a quarter per step): this prints the figures that tell two hosts apart.
 
 Needs the recipe's data (`train data --config ...`); reads every `--every`-th episode of the stage's
 selection, so the mix of chunk and VQA samples is the stage's own. The networks are freshly initialised

@@ -36,12 +36,14 @@ import argparse
 import json
 import math
 import os
+import platform
 import shlex
 import shutil
 import sys
 import threading
 import time
 from dataclasses import dataclass, replace
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -163,6 +165,19 @@ def outer_round(stack: RLStack, strategy: Strategy, timeout_s: float = 1800.0) -
     return report
 
 
+def machine() -> str:
+    """What the report says it ran on: CPU model, cores, accelerator."""
+    model = next(
+        (line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+         if line.startswith("model name")),
+        platform.processor() or platform.machine(),
+    ) if Path("/proc/cpuinfo").is_file() else platform.machine()  # fmt: skip
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{model}, {os.cpu_count()} cores, {gpu}"
+
+
 def starved(edge: dict[str, Any]) -> bool:
     """Too few rows for the edge to learn at all (a tiny run): neither warm-up nor updates will happen."""
     return edge["online_rows"] + edge["prior_rows"] < edge["learning_starts"]
@@ -182,7 +197,7 @@ def start_stack(stack: RLStack, cfg: ExperimentConfig, task: str, strategy: Stra
                     "margin": cfg.margin, "check_interval_s": 0.5},  # rounds only when asked (round_at)
         finetune={"samples": cfg.finetune_samples, "steps": cfg.finetune_steps, "nproc": 1},
         evaluation={"task": task, "split": cfg.split, "seeds": [GATE_SEED0 + i for i in range(cfg.gate_seeds)],
-                    "chunk_steps": cfg.chunk_steps, "image_size": policy.vlm.vision.image_size},
+                    "chunk_steps": cfg.chunk_steps},
     )  # fmt: skip
     stack.start_inference()
     demos = task_demos(cfg.post_training, task, stack.work / "demos") if strategy.inner else None
@@ -333,7 +348,8 @@ def main(argv: list[str] | None = None) -> None:
         "command": command, "checkpoint": _shown(cfg.checkpoint), "post_training": _shown(cfg.post_training),
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in cfg.__dict__.items()},
         "cpus": os.cpu_count(), "load_start": load0, "load_end": os.getloadavg(), "load_1min": sampler.stop(),
-        "wall_s": time.monotonic() - t0,
+        "wall_s": time.monotonic() - t0, "finished": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": machine(),
     }  # fmt: skip
     paths = write_report(args.out, results, meta)
     print(f"wrote {', '.join(str(p) for p in paths)} in {meta['wall_s'] / 60:.1f} min")

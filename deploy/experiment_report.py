@@ -123,6 +123,7 @@ def markdown(results: Sequence[RunResult], meta: dict[str, Any]) -> str:
         "docstring describes the switches.",
         "",
         f"- command: `{meta['command']}`",
+        f"- finished {meta.get('finished', '?')} on {meta.get('machine', '?')}",
         f"- wall time {meta['wall_s'] / 60:.1f} min on {meta['cpus']} CPU cores shared with other jobs; load average "
         f"(1/5/15 min) {load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f} at the start, "
         f"{load1[0]:.1f}/{load1[1]:.1f}/{load1[2]:.1f} at the end, 1-min load {meta['load_1min']['mean']:.1f} on "

@@ -16,15 +16,14 @@ evaluation the rollouts pause until the learner has made every update the update
 machine) is compared at the same number of updates per transition.
 
 Prints the success curve and the final rates with 95% Wilson intervals, writes ``inner_loop.png`` and
-``inner_loop.json`` under `--out`. Target (issue 8): +20 points over the base policy within 150 episodes.
+``inner_loop.json`` under `--out`. Target: +20 points over the base policy within 150 episodes.
 
     .venv/bin/python experiments/inner_loop.py --checkpoint DIR [--episodes 150] [--eval-episodes 30]
     .venv/bin/python experiments/inner_loop.py --random-init --episodes 4 --eval-episodes 2   # smoke run
 
-The setting that meets the target (docs/results/training_probes_v13.md: +35.6 points over twelve seeds):
+The setting that meets the target (+35.6 points over twelve seeds when measured):
 ``--operator-hold subtask --stall-decisions 3 --operator-budget 300 --train-max-steps 200 --explore-std 0.1
---intervention-bc 10 --chunk-steps 4``. The defaults are the first experiments' (K = 8 among them), kept so
-that the commands of earlier rounds still mean what they meant.
+--intervention-bc 10 --chunk-steps 4``; the defaults (K = 8 among them) are the first experiments'.
 """
 
 from __future__ import annotations
@@ -44,7 +43,8 @@ from tqdm import tqdm
 
 from deploy.rl_stack import RLStack, generate_demos
 from services.central_learner.training.recipe import set_dotted
-from shared.evaluation.remote import Evaluation, Evaluator, eval_seeds, operator_share
+from shared.evaluation.remote import Evaluation, Evaluator, eval_seeds
+from shared.evaluation.scoring import operator_share
 from shared.vlwa.checkpoint import read_manifest
 from shared.vlwa.config import PolicyConfig, from_dict
 from shared.wire.schemas.transition import EpisodeSummary

@@ -1,7 +1,7 @@
 """Aggregate several `experiments/inner_loop.py` runs (one per seed): per-seed curves, the change's mean and
 spread, pooled final successes with a Wilson interval, and a PNG of the curves.
 
-    .venv/bin/python experiments/inner_loop_summary.py runs/il_demos0_s* --out docs/results/inner_loop_summary.png
+    .venv/bin/python experiments/inner_loop_summary.py runs/il_demos0_s* --out docs/results/inner_loop_near.png
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from shared.evaluation.remote import operator_share, wilson
+from shared.evaluation.scoring import operator_share, wilson
 from shared.wire.schemas.transition import EpisodeSummary
 
 

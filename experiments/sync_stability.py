@@ -28,7 +28,7 @@ from typing import Any
 from tqdm import tqdm
 
 from deploy.rl_stack import RLStack, generate_demos
-from shared.evaluation.remote import wilson
+from shared.evaluation.scoring import wilson
 from shared.wire.schemas.transition import EpisodeSummary
 
 

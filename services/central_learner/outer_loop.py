@@ -6,7 +6,7 @@ It then:
 
 1. unpacks the current version (the base) from the artifact store;
 2. draws a `TrainingSet` from the aggregated dataset and runs `finetune(base_dir, set, out_dir)` (the
-   stage-3 objective; by default a torchrun DDP job, `ddp.DDPFinetune`);
+   stage-3 objective; by default a torchrun DDP job, `finetune.FinetuneJob`);
 3. stores the candidate and records it in the registry (status ``candidate``, its data summary);
 4. runs `evaluate(dir, seeds)` on the held-out seeds, for the candidate and (once per version and seed
    set) for the base, and records the scores;

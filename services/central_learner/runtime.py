@@ -22,13 +22,13 @@ from services.central_learner.dataset import (
     post_training_from_dir,
     post_training_from_manifest,
 )
-from services.central_learner.ddp import DDPFinetune
+from services.central_learner.finetune import FinetuneJob
 from services.central_learner.intake import EpisodeIntake, EpisodeStore
 from services.central_learner.metrics import Metrics
 from services.central_learner.nodes import NodeTable
 from services.central_learner.outer_loop import Evaluate, Finetune, OuterLoop, ScoreBook
 from services.central_learner.settings import CentralSettings
-from services.central_learner.trials import SimEvaluate
+from shared.evaluation.outer import HarnessEvaluate
 from shared.weights.artifacts import ArtifactStore, bundle
 from shared.weights.publisher import WeightPublisher
 from shared.weights.registry import WeightRegistry
@@ -52,8 +52,15 @@ class CentralRuntime:
         self.settings = settings
         self._key = secret.get_secret_value().encode()
         self.metrics = Metrics()
-        self._finetune = finetune or DDPFinetune(settings.finetune)
-        self._evaluate = evaluate or SimEvaluate(settings.evaluation)
+        self._finetune = finetune or FinetuneJob(settings.finetune)
+        ev = settings.evaluation
+        self._evaluate = evaluate or HarnessEvaluate(
+            tasks=(ev.task,),
+            split=ev.split,
+            embodiment=ev.embodiment,
+            chunk_steps=ev.chunk_steps,
+            max_steps=ev.max_steps,
+        )
         self.session: zenoh.Session | None = None
         self.redis: redis.Redis | None = None
         self.publisher: WeightPublisher | None = None

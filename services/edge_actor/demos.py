@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from services.edge_actor.gating import PhaseGate
-from services.edge_actor.labels import Label, Labeler
+from services.edge_actor.labels import Labeler, ReferenceLabel
 from services.edge_actor.replay import Row
 from shared.core.chunks import canonicalize_chunk, canonicalize_state
 from shared.core.embodiments import get_embodiment
@@ -77,7 +77,7 @@ def final_progress(ep: Episode) -> float:
 
 def demo_rows(
     ep: Episode,
-    labels: dict[int, Label],
+    labels: dict[int, ReferenceLabel],
     cfg: ResidualConfig,
     gate: PhaseGate,
     *,

@@ -26,7 +26,7 @@ class StaleModelError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Label:
+class ReferenceLabel:
     reference: NDArray[np.float32]
     """(H, 130) the VLWA's canonical chunk"""
     embedding: NDArray[np.float32]
@@ -67,7 +67,7 @@ class Labeler:
         # after a VLWA sync runs at batch throughput instead of one round trip per step.
         self.concurrency = concurrency
 
-    def label(self, ep: Episode, steps: Iterable[int], *, version: int | None = None) -> dict[int, Label]:
+    def label(self, ep: Episode, steps: Iterable[int], *, version: int | None = None) -> dict[int, ReferenceLabel]:
         """Labels for `steps` of `ep` (read with images) by VLWA `version` (None: whatever serves); raises
         `StaleModelError` when the service does not serve exactly `version` within `wait_for_version_s` (a
         rollback goes back to an older one), `InferenceError` when it is down."""
@@ -84,7 +84,7 @@ class Labeler:
         with ThreadPoolExecutor(min(self.concurrency, len(wanted)), thread_name_prefix="label") as pool:
             return dict(zip(wanted, pool.map(lambda t: self._label_step(ep, t, version), wanted), strict=True))
 
-    def _label_step(self, ep: Episode, t: int, version: int | None) -> Label:
+    def _label_step(self, ep: Episode, t: int, version: int | None) -> ReferenceLabel:
         emb = get_embodiment(ep.meta.embodiment)
         deadline = time.monotonic() + self.wait_for_version_s
         delay = 0.1
@@ -111,7 +111,7 @@ class Labeler:
             delay = min(delay * 2, 2.0)
         if resp.embedding is None:
             raise ValueError("inference answered without the embedding it was asked for")
-        return Label(
+        return ReferenceLabel(
             np.asarray(resp.canonical, dtype=np.float32),
             np.asarray(resp.embedding, dtype=np.float32),
             resp.model_version,

@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from services.edge_actor.labels import Label, Labeler
+from services.edge_actor.labels import Labeler, ReferenceLabel
 from services.edge_actor.replay import ReplayBuffer
 from shared.recording import EpisodeReadError, read_episode
 
@@ -46,7 +46,7 @@ class Refresher:
     def refresh(self, buffers: list[ReplayBuffer], version: int) -> RefreshReport:
         """Bring every row of `buffers` to VLWA `version` (raises if the service never serves it)."""
         t0 = time.monotonic()
-        cache: dict[str, dict[int, Label] | None] = {}
+        cache: dict[str, dict[int, ReferenceLabel] | None] = {}
         relabelled = dropped = 0
         for buf in buffers:
             r, d = self._refresh_buffer(buf, version, cache)
@@ -60,7 +60,7 @@ class Refresher:
         return report
 
     def _refresh_buffer(
-        self, buf: ReplayBuffer, version: int, cache: dict[str, dict[int, Label] | None]
+        self, buf: ReplayBuffer, version: int, cache: dict[str, dict[int, ReferenceLabel] | None]
     ) -> tuple[int, int]:
         n = len(buf)
         if n == 0:
@@ -100,8 +100,8 @@ class Refresher:
         return relabelled, dropped
 
     def _labels(
-        self, recording: str, steps: set[int], version: int, cache: dict[str, dict[int, Label] | None]
-    ) -> dict[int, Label] | None:
+        self, recording: str, steps: set[int], version: int, cache: dict[str, dict[int, ReferenceLabel] | None]
+    ) -> dict[int, ReferenceLabel] | None:
         """Labels of `steps` of a recording (steps outside it are left out); None if it cannot be read."""
         cached = cache.get(recording)
         if recording in cache and (cached is None or steps <= set(cached)):

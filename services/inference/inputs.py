@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from services.inference.errors import ActError
 from services.inference.frames import rigid_transform_error
 from services.inference.serving import Adapter, Job, Served, adapter_mismatch
-from shared.vlwa import ActRequest as PolicyRequest
+from shared.vlwa import PolicyRequest
 from shared.wire.images import ImageDecodeError, decode_image
 from shared.wire.schemas.act import ActRequest
 

@@ -32,7 +32,7 @@ import zenoh
 
 from services.inference.batcher import Batcher
 from services.inference.metrics import Metrics
-from services.inference.serving import Job, ModelSlot, Outcome, run_batch
+from services.inference.serving import Job, ModelSlot, ServedChunk, run_batch
 from services.inference.settings import InferenceSettings
 from services.inference.weights import WeightIntake, startup_policy
 from shared.runtime.heartbeats import Heartbeats
@@ -56,7 +56,7 @@ class Runtime:
         self._key = secret.get_secret_value().encode()
         self.metrics = Metrics()
         self.slot = ModelSlot()
-        self.batcher: Batcher[Job, Outcome] = Batcher(
+        self.batcher: Batcher[Job, ServedChunk] = Batcher(
             self._run_batch,
             max_batch=settings.max_batch,
             max_wait_s=settings.max_wait_ms / 1000,
@@ -146,7 +146,7 @@ class Runtime:
         """Run `fn` on the batch thread between batches and wait for it (from any thread but that one)."""
         return self.batcher.call(fn).result()
 
-    def _run_batch(self, jobs: list[Job]) -> list[Outcome | Exception]:
+    def _run_batch(self, jobs: list[Job]) -> list[ServedChunk | Exception]:
         served = self.slot.served
         if served is None:  # cannot happen: requests are refused with 503 until a model serves
             return [RuntimeError("no model")] * len(jobs)

@@ -21,8 +21,7 @@ from numpy.typing import NDArray
 
 from services.inference.frames import native_to_world
 from shared.core.embodiments import get_embodiment
-from shared.vlwa import ActRequest as PolicyRequest
-from shared.vlwa import ActResult, VLWAPolicy
+from shared.vlwa import ActResult, PolicyRequest, VLWAPolicy
 from shared.vlwa.residual import ResidualActor, apply_residual
 from shared.wire.schemas.manifest import WeightManifest
 
@@ -114,7 +113,7 @@ class Job:
 
 
 @dataclass(frozen=True)
-class Outcome:
+class ServedChunk:
     native: NDArray[np.float64]
     native_world: NDArray[np.float64] | None
     canonical: NDArray[np.float32]
@@ -129,7 +128,7 @@ class Outcome:
 
 def run_batch(
     served: Served, adapters: Mapping[str, Adapter], jobs: Sequence[Job], *, batch_id: int = 0
-) -> list[Outcome | Exception]:
+) -> list[ServedChunk | Exception]:
     """Run `jobs` as one batch on `served` (seeded jobs draw their own noise) and apply residuals.
 
     Failures are per job (an Exception in its place), so one bad request never fails its batch-mates."""
@@ -138,7 +137,7 @@ def run_batch(
     results = _act(served.policy, jobs)
     refined = _residuals(served, adapters, jobs, results)
     model_ms = (time.perf_counter() - t0) * 1000
-    outcomes: list[Outcome | Exception] = []
+    outcomes: list[ServedChunk | Exception] = []
     for job, result, ref in zip(jobs, results, refined, strict=True):
         if isinstance(result, Exception) or isinstance(ref, Exception):
             outcomes.append(result if isinstance(result, Exception) else ref)  # type: ignore[arg-type]
@@ -161,7 +160,7 @@ def _outcome(
     batch_id: int,
     batch_size: int,
     model_ms: float,
-) -> Outcome | Exception:
+) -> ServedChunk | Exception:
     emb = get_embodiment(job.request.embodiment)
     canonical, residual_version = (result.canonical, None) if ref is None else ref
     native = result.native if ref is None else served.policy.action_space.native(emb, canonical, job.request.state)
@@ -169,7 +168,7 @@ def _outcome(
     # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
     if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):
         return NonFiniteOutputError("the policy produced non-finite actions (state values out of range?)")
-    return Outcome(
+    return ServedChunk(
         native=native,
         native_world=world,
         canonical=canonical,

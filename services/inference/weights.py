@@ -25,8 +25,7 @@ import numpy as np
 from services.inference.metrics import Metrics
 from services.inference.serving import Adapter, ModelSlot, Served
 from shared.core.embodiments import EMBODIMENTS
-from shared.vlwa import ActRequest as PolicyRequest
-from shared.vlwa import VLWAPolicy
+from shared.vlwa import PolicyRequest, VLWAPolicy
 from shared.vlwa.residual import from_blob
 from shared.weights.artifacts import read_bundle
 from shared.weights.follower import Loaded

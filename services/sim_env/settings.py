@@ -11,8 +11,10 @@ from typing import Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
-from services.sim_env.rollout.reward import RewardMode
 from shared.wire.settings import SecretSettings, ZenohSettings, load_secrets
+
+RewardMode = Literal["progress", "sparse"]
+"""how a decision is rewarded (`rollout.reward.decision_reward`)"""
 
 ROBOTS = ("arm7", "biarm")
 

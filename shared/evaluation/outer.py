@@ -16,6 +16,8 @@ import numpy as np
 
 from shared.evaluation.scoring import TrialResult
 from shared.evaluation.trials import PolicyController, run_trial
+from shared.sim import make_env
+from shared.vlwa import VLWAPolicy
 
 
 @dataclass(frozen=True)
@@ -24,18 +26,18 @@ class HarnessEvaluate:
     split: str = "seen"
     embodiment: str = "arm7"
     chunk_steps: int = 8
+    max_steps: int | None = None
+    """steps per trial (default: the task's limit)"""
 
     def __call__(self, policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
-        from shared.sim import make_env
-        from shared.vlwa import VLWAPolicy
-
         if not seeds:
             raise ValueError("evaluation: no seeds")
         policy = VLWAPolicy.load(policy_dir)
         controller = PolicyController(policy)
         results: list[TrialResult] = []
         for task in self.tasks:
-            env = make_env(self.embodiment, task, self.split, image_size=policy.config.vlm.vision.image_size)
+            size = policy.config.vlm.vision.image_size
+            env = make_env(self.embodiment, task, self.split, image_size=size, max_steps=self.max_steps)
             try:
                 results += [run_trial(env, controller, int(seed), self.chunk_steps).result for seed in seeds]
             finally:

@@ -9,10 +9,13 @@ average is the ``seen`` split's; the unseen average is the mean of the unseen sp
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from shared.wire.schemas.transition import EpisodeSummary
 
 CATEGORY_ORDER = ("pnp_easy", "pnp_hard", "long_horizon")
 CATEGORY_NAMES = {"pnp_easy": "PnP-Easy", "pnp_hard": "PnP-Hard", "long_horizon": "Long-horizon"}
@@ -107,3 +110,21 @@ def headline(rep: Mapping[str, object]) -> dict[str, float]:
     if "unseen_average" in rep:
         out["unseen/AVG"] = float(rep["unseen_average"])  # type: ignore[arg-type]
     return out
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def operator_share(episodes: Iterable[EpisodeSummary]) -> float:
+    """Fraction of the episodes' env steps an operator drove (nan without steps)."""
+    steps = interventions = 0
+    for e in episodes:
+        steps, interventions = steps + e.steps, interventions + e.intervention_steps
+    return interventions / steps if steps else float("nan")

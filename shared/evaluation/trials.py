@@ -7,8 +7,9 @@ inverse, head-camera frames, the robot's IK), until the episode terminates (ever
 truncates (the task's step limit).
 
 Controllers: `PolicyController` (a `VLWAPolicy` in process; its noise is seeded by the trial's seed,
-so a checkpoint scores the same on the same seeds) and `ExpertController` (the scripted expert, one
-step per chunk: the harness's own reference, which must score 100).
+so a checkpoint scores the same on the same seeds), `RemoteController` (the policy behind a running
+inference service, ``POST /act``; its noise is seeded by (seed, decision)) and `ExpertController` (the
+scripted expert, one step per chunk: the harness's own reference, which must score 100).
 """
 
 from __future__ import annotations
@@ -23,13 +24,15 @@ from numpy.typing import NDArray
 from shared.core.chunks import canonicalize_chunk
 from shared.evaluation.scoring import TrialResult
 from shared.sim import TandemEnv, execute_chunk
+from shared.sim.stages import current_phase
 from shared.vlwa import VLWAPolicy
+from shared.wire.inference_client import InferenceClient
 
 
 class Controller(Protocol):
     def reset(self, env: TandemEnv, seed: int) -> None: ...
 
-    def chunk(self, obs: dict[str, Any], info: dict[str, Any]) -> NDArray[np.float32]:
+    def chunk(self, obs: dict[str, Any], info: dict[str, Any]) -> NDArray[np.floating]:
         """(H, 130) canonical chunk with ee poses relative to the current ee pose and head camera."""
         ...
 
@@ -69,6 +72,45 @@ class PolicyController:
             noise_scale=self.noise_scale,
         )
         return relative_chunk(self._env, result.native, obs["state"], info)
+
+
+@dataclass
+class RemoteController:
+    """The policy served by an inference service, without an operator: ``POST /act`` in mode ``eval``.
+
+    The residual adapter (if named) acts only in the `gate`d phases (``*``: everywhere); elsewhere the
+    base chunk is executed, as the edge's design intends. The versions that answered are collected.
+    """
+
+    client: InferenceClient
+    adapter: str | None = None
+    gate: frozenset[str] = frozenset()
+    noise_scale: float = 1.0
+    model_versions: set[int] = field(default_factory=set, init=False)
+    adapter_versions: set[int] = field(default_factory=set, init=False)
+    _env: TandemEnv | None = field(default=None, init=False)
+    _seed: int = field(default=0, init=False)
+    _decision: int = field(default=0, init=False)
+
+    def reset(self, env: TandemEnv, seed: int) -> None:
+        self._env, self._seed, self._decision = env, seed, 0
+
+    def chunk(self, obs: dict[str, Any], info: dict[str, Any]) -> NDArray[np.float64]:
+        assert self._env is not None, "reset first"
+        emb = self._env.embodiment
+        resp = self.client.act(
+            embodiment=emb.name, instruction=obs["instruction"], state=obs["state"],
+            views={v: obs[v] for v in emb.views}, mode="eval", residual_adapter=self.adapter,
+            seed=(self._seed * 1000 + self._decision) % (2**31 - 1), client_id="evaluator",
+            noise_scale=self.noise_scale,
+        )  # fmt: skip
+        self._decision += 1
+        self.model_versions.add(resp.model_version)
+        if resp.residual_version is not None:
+            self.adapter_versions.add(resp.residual_version)
+        gated = "*" in self.gate or current_phase(self._env) in self.gate
+        chunk = resp.canonical if gated or resp.base_canonical is None else resp.base_canonical
+        return np.asarray(chunk, dtype=np.float64)
 
 
 @dataclass

@@ -1,10 +1,12 @@
-"""What goes into and comes out of `VLWAPolicy`: requests, results, training samples and batches."""
+"""What goes into and comes out of `VLWAPolicy`: requests, results, training samples and batches, and
+the provenance (`PolicyInfo`) a checkpoint records."""
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -15,8 +17,19 @@ from shared.vlwa.observation import Observation
 
 
 @dataclass(frozen=True)
-class ActRequest:
-    """One observation to act on. `state` is the embodiment's native (d_e,) state (NaN = not measured)."""
+class PolicyInfo:
+    """Where a policy comes from: its version, its parent's, and a summary of its training data."""
+
+    version: str = "unversioned"
+    parent_version: str | None = None
+    data_summary: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PolicyRequest:
+    """One observation for the model to act on (what the inference service makes of a wire `ActRequest`).
+
+    `state` is the embodiment's native (d_e,) state (NaN = not measured)."""
 
     views: Mapping[str, NDArray | None]
     instruction: str

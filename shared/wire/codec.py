@@ -14,7 +14,7 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
-from shared.wire.schemas.arrays import array_from_parts
+from shared.wire.array_parts import array_from_parts
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import zenoh
 
-from services.central_learner.ddp import DDPFinetune
+from services.central_learner.finetune import FinetuneJob
 from services.central_learner.settings import FinetuneConfig
 from services.central_learner.update import weights_digest
 from shared.vlwa import VLWAPolicy
@@ -26,7 +26,7 @@ def test_two_ranks_end_with_identical_weights_and_one_version_is_published(
     world.publisher.publish_blob(policy_blob(0), data=DataSummary(notes="starter"))
     world.forward("ep-0", success=True)
     world.forward("ep-1", success=True)
-    finetune = DDPFinetune(FinetuneConfig(samples=16, steps=3, batch_size=4, nproc=2))
+    finetune = FinetuneJob(FinetuneConfig(samples=16, steps=3, batch_size=4, nproc=2))
     t0 = time.monotonic()
     report = world.loop(finetune=finetune).run_round("successes")
     seconds = time.monotonic() - t0

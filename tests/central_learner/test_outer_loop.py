@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import pytest
+import torch
 import zenoh
 
-from services.central_learner.dataset import AggregatedDataset, TrainingSet, post_training_from_dir
-from services.central_learner.ddp import DDPFinetune
+from services.central_learner.dataset import AggregatedDataset, SampleRef, TrainingSet, post_training_from_dir
+from services.central_learner.finetune import FinetuneJob
 from services.central_learner.intake import EpisodeStore
 from services.central_learner.metrics import Metrics
 from services.central_learner.outer_loop import ROUND_TAG, Evaluate, Finetune, OuterLoop, ScoreBook
 from services.central_learner.settings import EvaluationConfig, FinetuneConfig, OuterLoopConfig
-from services.central_learner.trials import SimEvaluate
+from services.central_learner.update import build_samples, weights_digest
+from shared.evaluation.outer import HarnessEvaluate
+from shared.vlwa import VLWAPolicy
 from shared.weights.artifacts import ArtifactStore
 from shared.weights.publisher import WeightPublisher
 from shared.weights.registry import WeightRegistry
@@ -26,6 +30,7 @@ from tests.central_learner.conftest import KEY, forwarded
 
 TINY = FinetuneConfig(samples=16, steps=2, batch_size=4)
 EVAL = EvaluationConfig(seeds=[100_000], max_steps=16)
+HARNESS = HarnessEvaluate(tasks=(EVAL.task,), split=EVAL.split, chunk_steps=EVAL.chunk_steps, max_steps=EVAL.max_steps)
 
 
 class World:
@@ -45,7 +50,7 @@ class World:
         return OuterLoop(
             self.publisher, self.store, self.dataset, self.scores, Metrics(),
             config=OuterLoopConfig(**{"every_successes": 2, "every_minutes": None, **config}),
-            finetune=finetune or DDPFinetune(TINY), evaluate=evaluate or SimEvaluate(EVAL), seeds=EVAL.seeds,
+            finetune=finetune or FinetuneJob(TINY), evaluate=evaluate or HARNESS, seeds=EVAL.seeds,
             work_dir=self.work, samples=TINY.samples,
         )  # fmt: skip
 
@@ -79,7 +84,7 @@ def test_a_round_after_n_successes_publishes_a_candidate_not_worse_than_the_curr
     registry = world.publisher.registry
     v2 = registry.get("vlwa", 2)
     assert v2.status == "published" and v2.parent == 1 and v2.metrics == report.candidate_scores
-    assert set(v2.metrics) == {"success_rate", "task_score", "trials"}
+    assert set(v2.metrics) == {"success_rate", "task_score", "trials", f"score/{EVAL.task}"}
     assert (v2.data.episodes, v2.data.successes) == (3 + 3, 2) and v2.data.notes.startswith(ROUND_TAG)
     assert world.publisher.current is not None and world.publisher.current.manifest.version == 2
     assert world.scores.get(1).scores == report.base_scores and world.scores.get(2).scores == v2.metrics  # type: ignore[union-attr]
@@ -139,3 +144,25 @@ def test_a_candidate_left_by_an_interrupted_round_is_rejected_at_start(
     assert registry.get("vlwa", orphan.version).status == "rejected"
     assert "interrupted" in registry.rejections("vlwa")[orphan.version].reason
     assert registry.get("vlwa", uploaded.version).status == "candidate"
+
+
+def test_a_round_moves_the_weights_towards_its_data(world: World, tmp_path: Path) -> None:
+    """Learning, not only plumbing: the candidate's weights differ from the base's, and on a score the data
+    determines (the stage-3 loss on the demonstrations' own steps, fixed noise) the candidate beats its base."""
+    refs = [SampleRef(source="post_training", path=str(p), step=t) for p in world.demos for t in (0, 10, 20, 30)]
+
+    def fit_to_demos(policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
+        policy = VLWAPolicy.load(policy_dir)
+        batch = policy.prepare(build_samples(policy, refs))
+        with torch.no_grad():
+            loss = float(policy.loss(batch, generator=torch.Generator().manual_seed(0))[0])
+        return {"success_rate": math.exp(-loss), "loss": loss, "digest_prefix": int(weights_digest(policy)[:8], 16)}
+
+    world.forward("ep-0", success=True)
+    world.forward("ep-1", success=True)
+    finetune = FinetuneJob(FinetuneConfig(samples=32, steps=25, batch_size=8, lr=1e-3))
+    report = world.loop(finetune=finetune, evaluate=fit_to_demos, margin=0.0).run_round()
+    assert report.outcome == "published", report.reason
+    base, cand = report.base_scores, report.candidate_scores
+    assert cand["digest_prefix"] != base["digest_prefix"]
+    assert cand["loss"] < 0.9 * base["loss"], (base, cand)

@@ -11,7 +11,8 @@ import pytest
 from PIL import Image
 
 from deploy.experiment_report import PAPER, STRATEGIES, RunResult, TrainingStats, shape_check, write_report
-from shared.evaluation.remote import Evaluation, operator_share, wilson
+from shared.evaluation.remote import Evaluation
+from shared.evaluation.scoring import operator_share, wilson
 from shared.wire.schemas.transition import EpisodeSummary
 
 TASKS = ("cube_in_bin", "block_on_mat")
@@ -39,7 +40,8 @@ def meta() -> dict:
     return {
         "command": 'make experiment ARGS="--episodes 4"', "checkpoint": "var/checkpoints/starter",
         "post_training": "var/datasets/post_training", "cpus": 2, "load_start": (1.0, 2.0, 3.0),
-        "load_end": (4.0, 5.0, 6.0), "wall_s": 600.0,
+        "load_end": (4.0, 5.0, 6.0), "wall_s": 600.0, "finished": "2026-12-24 12:00 UTC",
+        "machine": "Test CPU, 2 cores, no GPU",
         "load_1min": {"mean": 3.5, "max": 7.0, "samples": 40},
         "config": {"split": "stg", "episodes": 4, "envs": 2, "stall_decisions": 2, "round_at": 0.5,
                    "finetune_steps": 100, "finetune_samples": 256, "margin": 0.05, "gate_seeds": 6,
@@ -114,6 +116,7 @@ def test_report_writes_json_table_and_figure(tmp_path: Path) -> None:
 
     md = paths[1].read_text()
     assert 'make experiment ARGS="--episodes 4"' in md
+    assert "finished 2026-12-24 12:00 UTC on Test CPU, 2 cores, no GPU" in md
     table = [line for line in md.splitlines() if line.startswith(("| cube_in_bin", "| block_on_mat"))]
     assert "| cube_in_bin | Inner loop only | 45% (9/20) |" in md
     assert "| block_on_mat | Inner + outer loop | 50% (10/20) |" in md

@@ -9,7 +9,7 @@ import pytest
 
 from services.edge_actor.demos import decision_steps, demo_rows, recorded_phase
 from services.edge_actor.gating import PhaseGate
-from services.edge_actor.labels import Label
+from services.edge_actor.labels import ReferenceLabel
 from shared.core.chunks import canonicalize_chunk
 from shared.core.embodiments import get_embodiment
 from shared.recording import read_episode
@@ -30,7 +30,7 @@ def test_demo_rows_replay_the_recorded_chunks_and_earn_the_episode_progress(demo
     ep = read_episode(path, images=False)
     rng = np.random.default_rng(0)
     labels = {
-        t: Label(rng.normal(size=(16, 130)).astype(np.float32), rng.normal(size=128).astype(np.float32), 0)
+        t: ReferenceLabel(rng.normal(size=(16, 130)).astype(np.float32), rng.normal(size=128).astype(np.float32), 0)
         for t in decision_steps(ep.num_steps, 8)
     }
     rows = demo_rows(ep, labels, cfg, PhaseGate.of(["grasp", "place"]), stride=8)

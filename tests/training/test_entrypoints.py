@@ -12,8 +12,10 @@ import pytest
 
 from services.central_learner import ablations, evaluate, train
 from services.central_learner.dataset import SampleRef, TrainingSet
-from services.central_learner.training.finetune import Stage3Finetune
-from services.central_learner.training.recipe import OptimConfig, RecipeError
+from services.central_learner.finetune import FinetuneJob
+from services.central_learner.settings import FinetuneConfig
+from services.central_learner.training.recipe import RecipeError
+from services.central_learner.update import weights_digest
 from shared.evaluation.outer import HarnessEvaluate
 from shared.recording import episode_files
 from shared.vlwa import VLWAPolicy
@@ -151,10 +153,10 @@ def test_outer_loop_adapters(trained: Path, episodes_dir: Path, tmp_path: Path) 
         samples=refs, summary=DataSummary(episodes=1, notes="test"), ratios={"post_training": 1.0},
         available={"post_training": 4},
     )  # fmt: skip
-    finetune = Stage3Finetune(OptimConfig(steps=2, batch_size=2, lr=1e-3))
+    finetune = FinetuneJob(FinetuneConfig(samples=4, steps=2, batch_size=2, lr=1e-3))
     out = finetune(trained / "stage3" / "policy", tset, tmp_path / "candidate")
     tuned = VLWAPolicy.load(out)
-    assert tuned.info.parent_version == "tiny/stage3" and tuned.info.version == "tiny/stage3+finetune"
-    assert not (tmp_path / "candidate.train").exists()
+    assert tuned.info.parent_version == "tiny/stage3" and tuned.info.version == "candidate"
+    assert weights_digest(tuned) != weights_digest(VLWAPolicy.load(trained / "stage3" / "policy"))
     scores = HarnessEvaluate(tasks=("cube_in_bin",))(out, [1, 2])
     assert scores["trials"] == 2 and 0 <= scores["success_rate"] <= 1 and "score/cube_in_bin" in scores

@@ -13,7 +13,7 @@ from shared.core.chunks import canonicalize_chunk
 from shared.core.embodiments import EMBODIMENTS, get_embodiment
 from shared.core.geometry import matrix_to_pose6, pose6_to_matrix
 from shared.core.views import composite
-from shared.vlwa import ActRequest, PolicyConfig, PolicyInfo, TrainSample, VLWAPolicy
+from shared.vlwa import PolicyConfig, PolicyInfo, PolicyRequest, TrainSample, VLWAPolicy
 from shared.vlwa.config import WMConfig
 from shared.vlwa.fast import FASTTokenizer
 from shared.vlwa.normalization import Normalizer, QuantileStats
@@ -27,9 +27,9 @@ def _gen(seed: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def _requests(rng, random_views, random_state) -> list[ActRequest]:
+def _requests(rng, random_views, random_state) -> list[PolicyRequest]:
     return [
-        ActRequest(random_views(rng, get_embodiment(name).views), INSTRUCTION, random_state(rng, name), name)
+        PolicyRequest(random_views(rng, get_embodiment(name).views), INSTRUCTION, random_state(rng, name), name)
         for name in ("arm7", "human", "biarm", "arm7")
     ]
 

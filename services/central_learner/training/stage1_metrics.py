@@ -1,4 +1,4 @@
-"""Stage-1 diagnostics (the figures issue 5 asks for), computed on clips the networks did not train on.
+"""Stage-1 diagnostics (reconstruction and latent-action quality), computed on clips the networks did not train on.
 
 - LAM reconstruction gap: next-frame L1 (all pixels and moving pixels) with the inferred latent versus
   a zeroed and a shuffled one (`LatentActionModel.reconstruction_gap`), over all sources and per source.

@@ -1,4 +1,4 @@
-"""Rollout workers: N MuJoCo envs per process running the inner loop's data side (issue 8).
+"""Rollout workers: N MuJoCo envs per process running the inner loop's data side.
 
 - `worker`: the process (Zenoh session, presence, heartbeats, operator control, crash recovery)
 - `slot`: one env on its own thread (episodes of decisions; who may move the robot)

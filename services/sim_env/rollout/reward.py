@@ -11,9 +11,8 @@ still arrives at the grasp (half-way on a PnP task), the stage the gated residua
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
 
-RewardMode = Literal["progress", "sparse"]
+from services.sim_env.settings import RewardMode
 
 
 def decision_reward(mode: RewardMode, step_rewards: Sequence[float], success: bool) -> float:

@@ -1,9 +1,10 @@
-"""The VLWA update under torchrun: DistributedDataParallel ranks, only rank 0 writes the candidate.
+"""The outer loop's one fine-tune path: `update.run_update` as a torchrun job; only rank 0 writes the candidate.
 
-    python -m torch.distributed.run --standalone --nproc-per-node 2 -m services.central_learner.ddp --job job.json
+    python -m torch.distributed.run --standalone --nproc-per-node 2 -m services.central_learner.finetune --job job.json
 
-`DDPFinetune` (the outer loop's default `finetune`) writes the job file, runs torchrun, waits, and checks
-the ranks' reports. Each rank joins the process group (gloo on CPU, NCCL on GPUs, one GPU per local
+`FinetuneJob` (the outer loop's `finetune`) writes the job file, runs torchrun, waits, and checks the
+ranks' reports. DDP is its launch option: ``nproc`` 1 is one rank without a process group, more are
+DistributedDataParallel ranks. Each rank joins the process group (gloo on CPU, NCCL on GPUs, one GPU per local
 rank), loads the base checkpoint, runs `update.run_update` on its shard of the training set and writes
 ``rank-<r>.json`` (weights digest, losses). Only rank 0 saves the candidate checkpoint; the central
 learner registers, evaluates and publishes it (so only rank 0's weights are ever published). The digests
@@ -101,7 +102,7 @@ def run_rank(job: UpdateJob, reports: Path) -> RankReport:
             dist.destroy_process_group()
 
 
-class DDPFinetune:
+class FinetuneJob:
     """`finetune(base_dir, training_set, out_dir) -> out_dir` as a torchrun job of `config.nproc` ranks."""
 
     def __init__(self, config: FinetuneConfig) -> None:
@@ -117,7 +118,7 @@ class DDPFinetune:
         job_path.write_text(job.model_dump_json())
         cmd = [
             sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={self.config.nproc}",
-            "-m", "services.central_learner.ddp", "--job", str(job_path), "--reports", str(work),
+            "-m", "services.central_learner.finetune", "--job", str(job_path), "--reports", str(work),
         ]  # fmt: skip
         log_path = work / "update.log"
         # The ranks need no credentials: keep them out of their environment (and of anything they log).
