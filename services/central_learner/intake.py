@@ -19,7 +19,6 @@ undecodable payload, a recording that is not a readable episode) are acknowledge
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import uuid
 from collections.abc import Callable
@@ -30,6 +29,7 @@ import redis
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.central_learner.metrics import Metrics
+from shared.core.durable import fsync_dir, write_synced
 from shared.recording import EpisodeReadError, read_episode
 from shared.wire import codec
 from shared.wire.schemas.common import Id
@@ -71,21 +71,6 @@ class StoredEpisode(BaseModel):
     @property
     def intervention_steps(self) -> int:
         return sum(s.end_step - s.start_step for s in self.segments)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _write_durably(tmp: Path, data: bytes | memoryview) -> None:
-    with tmp.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
 
 
 class EpisodeStore:
@@ -130,7 +115,7 @@ class EpisodeStore:
         data = self._recording(episode)
         tmp = self._tmp / f"{episode_id}.{uuid.uuid4().hex}.mcap"
         try:
-            _write_durably(tmp, data)
+            write_synced(tmp, data)
             try:
                 parsed = read_episode(tmp, images=False)
             except EpisodeReadError as exc:
@@ -150,9 +135,9 @@ class EpisodeStore:
             stored_at=datetime.now(UTC),
         )  # fmt: skip
         meta_tmp = self._tmp / f"{episode_id}.{uuid.uuid4().hex}.json"
-        _write_durably(meta_tmp, record.model_dump_json().encode())
+        write_synced(meta_tmp, record.model_dump_json().encode())
         meta_tmp.replace(self.root / f"{episode_id}.json")  # the commit point
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
         with self._lock:
             self._records[episode_id] = record
         return record

@@ -10,8 +10,9 @@ It then:
 3. stores the candidate and records it in the registry (status ``candidate``, its data summary);
 4. runs `evaluate(dir, seeds)` on the held-out seeds, for the candidate and (once per version and seed
    set) for the base, and records the scores;
-5. publishes the candidate if its success rate is at least the base's minus `margin`, else rejects it
-   with both scores in the reason.
+5. publishes the candidate if the gate lets it through, else rejects it with both scores in the reason:
+   gate ``margin``, its success rate is at least the base's minus `margin`; gate ``tasks``
+   (`shared.evaluation.gate`), it is better on the target tasks and not worse beyond noise on the others.
 
 Which episodes a round has used is persisted (``outer_loop.json``: the arrival index trained through), so
 every stored episode counts towards exactly one round's trigger, across restarts. A candidate left by a
@@ -37,6 +38,7 @@ from services.central_learner.dataset import AggregatedDataset, TrainingSet
 from services.central_learner.intake import EpisodeStore, StoredEpisode
 from services.central_learner.metrics import Metrics
 from services.central_learner.settings import OuterLoopConfig
+from shared.evaluation.gate import judge
 from shared.weights.artifacts import bundle as bundle_dir
 from shared.weights.artifacts import unbundle
 from shared.weights.publisher import WeightPublisher
@@ -154,6 +156,7 @@ class OuterLoop:
         samples: int,
         seed: int = 0,
         history: int = 50,
+        targets: Sequence[str] = (),
     ) -> None:
         self.publisher = publisher
         self.store = store
@@ -164,6 +167,8 @@ class OuterLoop:
         self.finetune = finetune
         self.evaluate = evaluate
         self.seeds = list(seeds)
+        self.targets = tuple(targets)
+        """the tasks a round must lift (the tasks gate); the evaluation's other tasks are guarded"""
         self.work_dir = Path(work_dir)
         self.samples = samples
         self.seed = seed
@@ -298,23 +303,33 @@ class OuterLoop:
         self.metrics.round_seconds.labels("evaluate").observe(report.seconds["evaluate"])
 
         t = self._phase("publish")
-        ours, theirs = scores["success_rate"], report.base_scores["success_rate"]
-        if ours >= theirs - self.config.margin:
+        publish, why = self._gate(report.base_scores, scores, base.version)
+        if publish:
             try:
                 self.publisher.publish(candidate.version)
             except RegistryError as exc:  # e.g. an operator published a newer version meanwhile
                 report.outcome, report.reason = "rejected", f"not publishable: {exc}"
                 self._reject_quietly(candidate.version, report.reason)
                 return
-            report.outcome = "published"
+            report.outcome, report.reason = "published", why
         else:
-            report.outcome = "rejected"
-            report.reason = (
-                f"success rate {ours:.3f} < v{base.version}'s {theirs:.3f} - margin {self.config.margin:.3f} "
-                f"on seeds {self.seeds}"
-            )
+            report.outcome, report.reason = "rejected", why
             self.publisher.reject(candidate.version, report.reason)
         report.seconds["publish"] = time.monotonic() - t
+
+    def _gate(self, base: dict[str, float], candidate: dict[str, float], base_version: int) -> tuple[bool, str]:
+        """(publish?, why) by the configured rule."""
+        cfg = self.config
+        if cfg.gate == "tasks":
+            verdict = judge(base, candidate, self.targets, alpha=cfg.alpha, min_trials=cfg.min_trials)
+            return verdict.publish, f"tasks gate against v{base_version} on seeds {self.seeds}: {verdict.reason}"
+        ours, theirs = candidate["success_rate"], base["success_rate"]
+        if ours >= theirs - cfg.margin:
+            return True, ""
+        why = (
+            f"success rate {ours:.3f} < v{base_version}'s {theirs:.3f} - margin {cfg.margin:.3f} on seeds {self.seeds}"
+        )
+        return False, why
 
     def _candidate_dir(self, number: int) -> Path:
         return self.work_dir / "checkpoints" / f"candidate-{number}"

@@ -103,7 +103,7 @@ class CentralRuntime:
         self.outer_loop = OuterLoop(
             self.publisher, self.episodes, self.dataset, self.scores, self.metrics, config=s.outer_loop,
             finetune=self._finetune, evaluate=self._evaluate, seeds=s.evaluation.seeds, work_dir=s.data_dir,
-            samples=s.finetune.samples, seed=s.finetune.seed,
+            samples=s.finetune.samples, seed=s.finetune.seed, targets=(s.evaluation.task,),
         ).start()  # fmt: skip
         self._presence = Presence(self.session, ROLE, s.node_id)
         self._heartbeat_thread = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)

@@ -52,6 +52,13 @@ class OuterLoopConfig(BaseModel):
         le=1.0,
         description="publish only if the candidate's success rate is >= the current one's minus this margin",
     )
+    gate: Literal["margin", "tasks"] = Field(
+        "margin",
+        description="margin: success rate >= the current's minus `margin`; tasks: better on the target task and not "
+        "worse beyond noise (one-sided Fisher p >= `alpha`) on every guard task (shared.evaluation.gate)",
+    )
+    alpha: float = Field(0.05, gt=0, lt=1, description="tasks gate: significance of 'worse' on a guard task")
+    min_trials: int = Field(20, ge=1, description="tasks gate: seeds per task below which nothing is published")
     check_interval_s: float = Field(1.0, gt=0, description="how often the triggers are checked")
 
 
@@ -78,7 +85,10 @@ class EvaluationConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     embodiment: str = "arm7"
-    task: str = "cube_in_bin"
+    task: str = Field("cube_in_bin", description="the target task of the outer loop")
+    guard_tasks: list[str] = Field(
+        default_factory=list, description="other post-training tasks a candidate must not forget (the tasks gate)"
+    )
     split: str = "seen"
     seeds: list[int] = Field(default_factory=lambda: [100_000, 100_001, 100_002, 100_003], min_length=1)
     max_steps: int | None = Field(None, ge=1, description="steps per trial (default: the task's limit)")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,8 @@ import safetensors.numpy
 import safetensors.torch
 from numpy.typing import NDArray
 from torch import Tensor
+
+from shared.core.durable import fsync_dir, write_synced
 
 log = logging.getLogger(__name__)
 
@@ -44,21 +45,6 @@ class Snapshot:
     """JSON-able counters and metadata"""
 
 
-def _fsync_file(path: Path, data: bytes) -> None:
-    with path.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _number(path: Path) -> int:
     try:
         return int(path.name.removeprefix("ckpt-"))
@@ -75,18 +61,18 @@ def save_checkpoint(root: Path, snap: Snapshot, *, keep: int = 2) -> Path:
         shutil.rmtree(stale, ignore_errors=True)
     tmp = root / f".tmp-ckpt-{n}"
     tmp.mkdir()
-    _fsync_file(tmp / "td3.safetensors", safetensors.torch.save(snap.tensors))
+    write_synced(tmp / "td3.safetensors", safetensors.torch.save(snap.tensors))
     for name, (arrays, text) in snap.buffers.items():
-        _fsync_file(tmp / f"replay-{name}.safetensors", safetensors.numpy.save(arrays))
-        _fsync_file(tmp / f"replay-{name}.json", json.dumps(text).encode())
-    _fsync_file(tmp / "state.json", json.dumps({"format": FORMAT, **snap.state}, sort_keys=True).encode())
-    _fsync_dir(tmp)
+        write_synced(tmp / f"replay-{name}.safetensors", safetensors.numpy.save(arrays))
+        write_synced(tmp / f"replay-{name}.json", json.dumps(text).encode())
+    write_synced(tmp / "state.json", json.dumps({"format": FORMAT, **snap.state}, sort_keys=True).encode())
+    fsync_dir(tmp)
     final = root / f"ckpt-{n}"
     tmp.rename(final)
     pointer = root / f".{LATEST}.tmp"
-    _fsync_file(pointer, final.name.encode())
+    write_synced(pointer, final.name.encode())
     pointer.replace(root / LATEST)
-    _fsync_dir(root)
+    fsync_dir(root)
     for old in existing[: max(0, len(existing) + 1 - keep)]:
         shutil.rmtree(old, ignore_errors=True)
     return final

@@ -3,7 +3,8 @@
 Plugs into `services.central_learner.outer_loop.OuterLoop(evaluate=HarnessEvaluate(...))`. One trial
 per seed on every configured task (the seeds are variation seeds, as in the harness), so the candidate
 and the base are compared on the same scenes. Returns ``success_rate`` (what the publish rule compares),
-``task_score`` (mean over every trial), ``trials``, and ``score/<task>`` per task.
+``task_score`` (mean over every trial), ``trials``, and per task ``score/<task>``, ``successes/<task>`` and
+``trials/<task>`` (what `gate.judge` compares).
 """
 
 from __future__ import annotations
@@ -48,5 +49,8 @@ class HarnessEvaluate:
             "trials": float(len(results)),
         }
         for task in self.tasks:
-            scores[f"score/{task}"] = float(np.mean([r.score for r in results if r.task == task]))
+            mine = [r for r in results if r.task == task]
+            scores[f"score/{task}"] = float(np.mean([r.score for r in mine]))
+            scores[f"successes/{task}"] = float(sum(r.success for r in mine))
+            scores[f"trials/{task}"] = float(len(mine))
         return scores

@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import struct
-import uuid
 from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 import safetensors.numpy
+
+from shared.core.durable import write_atomically
 
 BUNDLE_FORMAT = "tandem.bundle/1"
 _BUNDLE_SUFFIXES = (".safetensors", ".json")
@@ -49,31 +49,6 @@ def _check_sha(sha256: str) -> str:
     if len(sha256) != 64 or any(c not in "0123456789abcdef" for c in sha256):
         raise ValueError(f"not a lowercase hex sha256: {sha256!r}")
     return sha256
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _atomic_write(path: Path, data: bytes | memoryview, tmp_dir: Path) -> None:
-    """Write `data` to `path` so that `path` never holds a partial file, even across a crash."""
-    tmp_dir.mkdir(parents=True, exist_ok=True)
-    tmp = tmp_dir / f"{path.name}.{uuid.uuid4().hex}.part"
-    try:
-        with tmp.open("wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
 
 
 class ArtifactStore:
@@ -104,7 +79,7 @@ class ArtifactStore:
         path = self.path(sha)
         # An existing path is complete (renames are atomic), unless the disk rotted: then rewrite it.
         if not (path.is_file() and path.stat().st_size == len(data) and self._hash_file(path) == sha):
-            _atomic_write(path, data, self._tmp)
+            write_atomically(path, data, self._tmp)
         return sha
 
     def get(self, sha256: str) -> bytes:
@@ -276,6 +251,6 @@ def unbundle(blob: bytes, directory: Path) -> list[Path]:
     written: list[Path] = []
     for rel, data in read_bundle(blob).items():
         path = directory / rel
-        _atomic_write(path, data, path.parent)
+        write_atomically(path, data, path.parent)
         written.append(path)
     return written

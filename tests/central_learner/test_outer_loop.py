@@ -46,12 +46,15 @@ class World:
         self.work = tmp / "work"
         self.demos = demos
 
-    def loop(self, *, finetune: Finetune | None = None, evaluate: Evaluate | None = None, **config: Any) -> OuterLoop:
+    def loop(
+        self, *, finetune: Finetune | None = None, evaluate: Evaluate | None = None, targets: tuple[str, ...] = (),
+        **config: Any,
+    ) -> OuterLoop:  # fmt: skip
         return OuterLoop(
             self.publisher, self.store, self.dataset, self.scores, Metrics(),
             config=OuterLoopConfig(**{"every_successes": 2, "every_minutes": None, **config}),
             finetune=finetune or FinetuneJob(TINY), evaluate=evaluate or HARNESS, seeds=EVAL.seeds,
-            work_dir=self.work, samples=TINY.samples,
+            work_dir=self.work, samples=TINY.samples, targets=targets,
         )  # fmt: skip
 
     def forward(self, episode_id: str, *, success: bool) -> None:
@@ -84,7 +87,9 @@ def test_a_round_after_n_successes_publishes_a_candidate_not_worse_than_the_curr
     registry = world.publisher.registry
     v2 = registry.get("vlwa", 2)
     assert v2.status == "published" and v2.parent == 1 and v2.metrics == report.candidate_scores
-    assert set(v2.metrics) == {"success_rate", "task_score", "trials", f"score/{EVAL.task}"}
+    assert set(v2.metrics) == {"success_rate", "task_score", "trials"} | {
+        f"{k}/{EVAL.task}" for k in ("score", "successes", "trials")
+    }
     assert (v2.data.episodes, v2.data.successes) == (3 + 3, 2) and v2.data.notes.startswith(ROUND_TAG)
     assert world.publisher.current is not None and world.publisher.current.manifest.version == 2
     assert world.scores.get(1).scores == report.base_scores and world.scores.get(2).scores == v2.metrics  # type: ignore[union-attr]
@@ -166,3 +171,25 @@ def test_a_round_moves_the_weights_towards_its_data(world: World, tmp_path: Path
     base, cand = report.base_scores, report.candidate_scores
     assert cand["digest_prefix"] != base["digest_prefix"]
     assert cand["loss"] < 0.9 * base["loss"], (base, cand)
+
+
+def test_the_tasks_gate_rejects_a_candidate_that_forgets_a_guard_task(world: World) -> None:
+    def evaluate_as(*answers: dict[str, float]) -> Evaluate:
+        queue = list(answers)
+        return lambda policy_dir, seeds: queue.pop(0)
+
+    def counts(**c: tuple[int, int]) -> dict[str, float]:
+        out = {"success_rate": 0.5}
+        for task, (k, n) in c.items():
+            out |= {f"successes/{task}": float(k), f"trials/{task}": float(n)}
+        return out
+
+    world.forward("ep-0", success=True)
+    forgetting = evaluate_as(counts(cube=(19, 30), block=(0, 20)), counts(cube=(7, 30), block=(13, 20)))
+    report = world.loop(evaluate=forgetting, gate="tasks", targets=("cube",)).run_round()
+    assert report.outcome == "rejected" and "block 13/20 -> 0/20" in report.reason, report.reason
+    assert world.publisher.registry.current("vlwa").version == 1  # type: ignore[union-attr]
+    world.forward("ep-1", success=True)
+    lifting = evaluate_as(counts(cube=(16, 30), block=(12, 20)))  # the base's scores are known by now
+    report = world.loop(evaluate=lifting, gate="tasks", targets=("cube",)).run_round()
+    assert report.outcome == "published" and "cube 7/30 -> 16/30 (target): ok" in report.reason, report.reason
