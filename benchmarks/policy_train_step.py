@@ -132,7 +132,7 @@ def main() -> None:
         rng = np.random.default_rng(0)  # every measurement draws the same mini-batches
         whole, optim = [], []
         for i in range(3 + a.steps):
-            sub = draw(batch, cfg.optim.batch_size, cfg.shift_augment, rng)
+            sub = draw(batch, cfg.optim.batch_size, cfg.shift_augment, rng, cfg.photometric)
             w, o = stepper.step(loss_fn, edit(sub))
             if i >= 3:
                 whole.append(w)

@@ -77,7 +77,8 @@ class ExperimentConfig:
     """training episodes per strategy (with the simulated operator)"""
     eval_seeds: int = 40
     envs: int = 2
-    chunk_steps: int = 8
+    chunk_steps: int = 4
+    """K, the inner loop's measured best (as the services' defaults)"""
     round_at: float = 0.5
     """fraction of the episodes after which the outer loop's round runs"""
     finetune_steps: int = 300
@@ -87,10 +88,10 @@ class ExperimentConfig:
     margin: float = 0.05
     gate: tuple[str, ...] = ("approach", "grasp", "place")
     bound: float = 0.05
-    explore_std: float = 0.3
+    explore_std: float = 0.1
     utd: float = 2.0
     publish_every: int = 50
-    stall_decisions: int = 2
+    stall_decisions: int = 3
     seed: int = 0
     work: Path = Path("runs/experiment")
 

@@ -92,7 +92,7 @@ class EvaluationConfig(BaseModel):
     split: str = "seen"
     seeds: list[int] = Field(default_factory=lambda: [100_000, 100_001, 100_002, 100_003], min_length=1)
     max_steps: int | None = Field(None, ge=1, description="steps per trial (default: the task's limit)")
-    chunk_steps: int = Field(8, ge=1, description="steps of each predicted chunk executed before replanning")
+    chunk_steps: int = Field(4, ge=1, description="steps of each predicted chunk executed before replanning")
 
 
 class CentralSettings(BaseSettings):

@@ -31,7 +31,7 @@ class EdgeSettings(BaseSettings):
         "(<worker>/<episode>.mcap) is found under it; relabelling after a VLWA sync and forwarding need it",
     )
     demos_dir: Path | None = Field(None, description="post-training demonstrations (MCAP) loaded into the prior buffer")
-    demo_stride: int = Field(8, ge=1, le=256, description="demonstration steps per transition (the executed prefix)")
+    demo_stride: int = Field(4, ge=1, le=256, description="demonstration steps per transition (the executed prefix)")
     max_demo_episodes: int | None = Field(None, ge=1, description="load at most this many demonstrations")
     gate_phases: list[str] = Field(
         default_factory=lambda: ["*"],
@@ -43,10 +43,12 @@ class EdgeSettings(BaseSettings):
     label_noise_scale: float = Field(
         1.0, ge=0.0, le=1.0, description="VLWA flow-noise scale of relabels and demonstration labels (the workers')"
     )
+    # Defaults: the inner loop's measured best (explore 0.1 of the bound, a pull of 10 toward the operator).
     residual: ResidualConfig = Field(
-        default_factory=ResidualConfig, description="the residual actor (JSON: knots, bound, hidden, explore_std, ...)"
+        default_factory=lambda: ResidualConfig(explore_std=0.1),
+        description="the residual actor (JSON: knots, bound, hidden, explore_std, ...)",
     )
-    td3: TD3Config = Field(default_factory=TD3Config)
+    td3: TD3Config = Field(default_factory=lambda: TD3Config(intervention_bc=10.0))
     online_capacity: int = Field(100_000, ge=1, description="rows of the rollout replay buffer")
     prior_capacity: int = Field(100_000, ge=1, description="rows of the demonstration + intervention buffer")
     publish_every: int = Field(100, ge=1, description="actor updates between adapter publications")

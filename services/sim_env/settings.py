@@ -27,13 +27,14 @@ class OperatorSettings(BaseSettings):
     enabled: bool = Field(False, description="run the simulated operator on every env of this worker")
     api_url: str = Field("http://127.0.0.1:8100", description="base URL of the edge actor's operator API")
     name: str = Field("sim-operator", description="operator name in commands and the edge's audit log")
-    stall_decisions: int = Field(6, ge=0, description="take over after this many decisions without progress (0: off)")
+    # Defaults: the inner loop's measured best (take over after 3 stalled decisions, drive up to 300 steps).
+    stall_decisions: int = Field(3, ge=0, description="take over after this many decisions without progress (0: off)")
     stray_decisions: int = Field(
         2, ge=0, description="take over after this many decisions with a tool outside the workspace box (0: off)"
     )
     stray_margin_m: float = Field(0.10, ge=0, description="how far (m) beyond the table workspace a tool may go")
     stray_max_z_m: float = Field(0.40, gt=0, description="highest tool position (m) before it counts as straying")
-    budget_steps: int = Field(60, ge=1, description="most env steps one takeover may drive")
+    budget_steps: int = Field(300, ge=1, description="most env steps one takeover may drive")
     hold: Literal["subtask", "episode"] = Field(
         "subtask",
         description="how long a takeover drives: until the current subtask is done (then the policy tries the "
@@ -78,7 +79,8 @@ class SimSettings(BaseSettings):
         "workers never replay the same scenes)",
     )  # fmt: skip
     image_size: int = Field(64, ge=8, description="camera image side (must match the served policy)")
-    chunk_steps: int = Field(8, ge=1, description="K: steps of each policy chunk that are executed")
+    # K = 4, the inner loop's measured best: the residual and the operator react twice as often as at 8.
+    chunk_steps: int = Field(4, ge=1, description="K: steps of each policy chunk that are executed")
     max_steps: int | None = Field(None, ge=1, description="env steps per episode (default: the task's limit)")
     episodes: int = Field(0, ge=0, description="episodes per env before the worker exits (0: run until stopped)")
     reward: RewardMode = Field("progress", description="progress (subtask increments) or sparse (1 on success)")

@@ -22,6 +22,7 @@ import redis
 import zenoh
 
 from deploy.zenoh_router import open_router
+from services.edge_actor.settings import EdgeSettings
 from shared.core.embodiments import get_embodiment
 from shared.recording import read_episode
 from shared.runtime.ports import free_port
@@ -45,7 +46,8 @@ pytestmark = pytest.mark.slow
 EDGE = "edge-0"
 TOKEN = "operator-secret-token-1234"
 KEY = "edge-test-manifest-key"
-STRIDE = 8
+STRIDE = EdgeSettings.model_fields["demo_stride"].default
+"""the edge's demonstration stride (its default: this test starts the edge without setting it)"""
 
 
 @dataclass

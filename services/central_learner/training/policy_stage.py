@@ -24,13 +24,14 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from services.central_learner.training.augment import random_shift
+from services.central_learner.training.augment import photometric, random_shift
 from services.central_learner.training.curves import plot_curves
 from services.central_learner.training.episodes import data_hash, select_episodes
 from services.central_learner.training.loop import LoopResult, TrainLoop, summary
 from services.central_learner.training.policy_data import Collected, collect, fresh_policy, thin_fast, to_batch
 from services.central_learner.training.recipe import (
     OptimConfig,
+    Photometric,
     PolicyStageRecipe,
     Recipe,
     RecipeError,
@@ -54,13 +55,18 @@ def policy_dir(run_dir: Path, stage: Stage) -> Path:
     return stage_dir(run_dir, stage) / "policy"
 
 
-def draw(batch: PolicyBatch, size: int, shift: int, rng: np.random.Generator) -> PolicyBatch:
+def draw(
+    batch: PolicyBatch, size: int, shift: int, rng: np.random.Generator, jitter: Photometric | None = None
+) -> PolicyBatch:
     """One mini-batch as stages 2-3 draw it: `size` samples uniformly with replacement, every view shifted
-    at random by up to `shift` pixels."""
+    at random by up to `shift` pixels, then photometrically jittered."""
     sub = batch[torch.from_numpy(rng.integers(len(batch), size=size))]
-    if not shift:
+    if not shift and (jitter is None or jitter.off):
         return sub
-    return dataclasses.replace(sub, obs=dataclasses.replace(sub.obs, images=random_shift(sub.obs.images, shift, rng)))
+    images = random_shift(sub.obs.images, shift, rng)
+    if jitter is not None:
+        images = photometric(images, jitter, rng)
+    return dataclasses.replace(sub, obs=dataclasses.replace(sub.obs, images=images))
 
 
 def train_policy(
@@ -72,13 +78,14 @@ def train_policy(
     seed: int,
     name: str,
     shift: int = 0,
+    jitter: Photometric | None = None,
     progress: bool = True,
 ) -> LoopResult:
     """Optimise the VLM and the expert on uniformly drawn mini-batches of `batch` (in place), every view
-    shifted at random by up to `shift` pixels."""
+    shifted at random by up to `shift` pixels and jittered by `jitter`."""
 
     def step(rng: np.random.Generator, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        return policy.loss(draw(batch, optim.batch_size, shift, rng), generator)
+        return policy.loss(draw(batch, optim.batch_size, shift, rng, jitter), generator)
 
     loop = TrainLoop(name, {"policy": policy.model}, policy.trainable_parameters(), optim, state_dir, seed, progress)
     result = loop.run(step)
@@ -165,6 +172,7 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
         seed=recipe.seed,
         name=f"{recipe.name} {stage}",
         shift=cfg.shift_augment,
+        jitter=cfg.photometric,
         progress=progress,
     )
     policy.info = PolicyInfo(f"{recipe.name}/{stage}", parent_version, summary_data)

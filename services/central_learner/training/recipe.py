@@ -98,11 +98,24 @@ class Stage1Recipe(_Frozen):
     diagnostics_batch: int = Field(256, ge=4)
 
 
+class Photometric(_Frozen):
+    """Strengths of the photometric jitter: each factor is drawn uniformly from [1 - s, 1 + s] (0: off)."""
+
+    brightness: float = Field(0.0, ge=0, le=0.9, description="scale of every pixel of a view")
+    contrast: float = Field(0.0, ge=0, le=0.9, description="scale of a view's deviation from its mean")
+    color: float = Field(0.0, ge=0, le=0.9, description="gain of each RGB channel of a view")
+
+    @property
+    def off(self) -> bool:
+        return not (self.brightness or self.contrast or self.color)
+
+
 class PolicyStageRecipe(_Frozen):
     data: Selection
     optim: OptimConfig
     vqa_per_episode: int = Field(8, ge=0, description="VQA samples (question, answer) drawn per episode")
     shift_augment: int = Field(0, ge=0, le=16, description="random shift of every view by up to this many pixels")
+    photometric: Photometric = Field(default_factory=Photometric, description="brightness, contrast, colour jitter")
     fast_fraction: float = Field(
         1.0, ge=0, le=1, description="chunk samples that keep their FAST target (the FAST head costs ~1/3 of a step)"
     )
