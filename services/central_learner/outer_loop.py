@@ -22,7 +22,6 @@ round that a crash interrupted is rejected at the next start.
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 import threading
 import time
@@ -38,6 +37,7 @@ from services.central_learner.dataset import AggregatedDataset, TrainingSet
 from services.central_learner.intake import EpisodeStore, StoredEpisode
 from services.central_learner.metrics import Metrics
 from services.central_learner.settings import OuterLoopConfig
+from shared.core.durable import write_atomically
 from shared.evaluation.gate import judge
 from shared.weights.artifacts import bundle as bundle_dir
 from shared.weights.artifacts import unbundle
@@ -378,13 +378,7 @@ class OuterLoop:
             raise RuntimeError(f"{self._state_path}: not an outer-loop state file: {exc}") from None
 
     def _save_state(self) -> None:
-        self.work_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self._state_path.with_name(f".{self._state_path.name}.tmp")
-        with tmp.open("wb") as f:
-            f.write(self.state.model_dump_json().encode())
-            f.flush()
-            os.fsync(f.fileno())
-        tmp.replace(self._state_path)
+        write_atomically(self._state_path, self.state.model_dump_json().encode())
 
     def status(self) -> LoopStatus:
         successes, episodes = self._new()

@@ -13,7 +13,6 @@ wait for it. The central learner acknowledges after storing.
 from __future__ import annotations
 
 import logging
-import os
 import threading
 from collections import OrderedDict
 from datetime import UTC, datetime
@@ -23,6 +22,7 @@ from typing import Literal
 import redis
 from pydantic import BaseModel, Field, ValidationError
 
+from shared.core.durable import write_atomically
 from shared.wire.schemas.forwarding import (
     FORWARDED_SET,
     GROUP,
@@ -138,13 +138,7 @@ class Forwarder:
         item = OutboxItem(
             summary=summary, success=success, labelled=labelled, segments=segments, queued_at=datetime.now(UTC)
         )
-        path = self.outbox / f"{summary.episode_id}.json"
-        tmp = path.with_name(f".{path.name}.tmp")
-        with tmp.open("wb") as f:
-            f.write(item.model_dump_json().encode())
-            f.flush()
-            os.fsync(f.fileno())
-        tmp.replace(path)
+        write_atomically(self.outbox / f"{summary.episode_id}.json", item.model_dump_json().encode())
         with self._cond:
             self._cond.notify_all()
         return True

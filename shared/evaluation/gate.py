@@ -47,11 +47,8 @@ class Verdict:
 
 def task_counts(scores: Mapping[str, float]) -> dict[str, tuple[int, int]]:
     """task -> (successes, trials) from an evaluation's ``successes/<task>`` and ``trials/<task>``."""
-    return {
-        key.split("/", 1)[1]: (int(value), int(scores[f"trials/{key.split('/', 1)[1]}"]))
-        for key, value in scores.items()
-        if key.startswith("successes/") and f"trials/{key.split('/', 1)[1]}" in scores
-    }
+    tasks = [key.removeprefix("successes/") for key in scores if key.startswith("successes/")]
+    return {t: (int(scores[f"successes/{t}"]), int(scores[f"trials/{t}"])) for t in tasks if f"trials/{t}" in scores}
 
 
 def p_worse(base: tuple[int, int], candidate: tuple[int, int]) -> float:
@@ -68,6 +65,8 @@ def judge(
     alpha: float = 0.05,
     min_trials: int = 20,
 ) -> Verdict:
+    if not targets:
+        return Verdict(False, "no target task: nothing a candidate must lift", ())
     b, c = task_counts(base), task_counts(candidate)
     missing = sorted(set(targets) - set(c)) or sorted(set(b) ^ set(c))
     if missing:

@@ -34,6 +34,8 @@ def test_too_few_trials_or_missing_tasks_publish_nothing() -> None:
     assert not few.publish and "fewer than 20 trials" in few.reason
     assert not judge(scores(a=(1, 20)), scores(b=(5, 20)), ["a"]).publish
     assert not judge(scores(a=(1, 20), b=(5, 20)), scores(a=(5, 20)), ["a"]).publish  # a guard task went missing
+    untargeted = judge(scores(a=(1, 20)), scores(a=(20, 20)), [])
+    assert not untargeted.publish and "no target task" in untargeted.reason
 
 
 @given(k=st.integers(0, 30), n_extra=st.integers(0, 20))
