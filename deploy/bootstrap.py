@@ -25,7 +25,8 @@ from pathlib import Path
 import yaml
 
 log = logging.getLogger("tandem.bootstrap")
-PROFILES = ("quick", "full")
+PROFILES = ("quick", "full", "fit_more")
+"""configs/<profile>.yaml: quick (3 CPU-minutes, `make up`), full, fit_more (the RL experiment's base)"""
 
 
 class BootstrapError(RuntimeError):

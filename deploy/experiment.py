@@ -3,9 +3,9 @@
 Paper (Sec. "RL Results"): on PnP tasks whose object positions lie beyond the post-training region, the
 same budget of RL training episodes for four strategies: the original VLWA, the inner loop only, the
 outer loop only, and both. Here every strategy is the same stack of processes (`RLStack`: redis-server,
-the Zenoh router, central learner, inference, edge actor, a rollout worker on split ``stg`` with the
-simulated operator taking over when the policy stalls), started afresh for each task and strategy and
-differing only in two switches:
+the Zenoh router, central learner, inference, edge actor, a rollout worker on split `--split` (``near``:
+objects in a ring just outside the post-training region) with the simulated operator taking over when the
+policy stalls), started afresh for each task and strategy and differing only in two switches:
 
 - inner loop: on, the worker names the edge's residual adapter in ``POST /act`` (the edge trains it
   from rollouts, interventions and the task's post-training demonstrations in its prior) and the
@@ -15,7 +15,8 @@ differing only in two switches:
 - outer loop: on, after `--round-at` of the episodes the envs are paused, the central learner runs one
   fine-tuning round on the aggregated dataset (post-training demonstrations, forwarded successes and
   intervention segments) through ``POST /admin/outer-loop/round``, evaluates the candidate against the
-  current version on its own seeds and publishes it unless it is worse by more than `--margin`; once
+  current version on its own `--gate-seeds` seeds, on the task and on every `--guard-tasks` task on
+  ``seen``, and publishes it only if the tasks gate passes (`shared.evaluation.gate`); once
   the inference service serves it and the edge has refreshed (relabel and warm-up), the envs resume, so
   the rest of the budget runs on the new version. Off: ``outer_loop.enabled = false``.
 
@@ -25,7 +26,7 @@ policy is then evaluated without the operator on the same held-out seeds (paired
 policy-noise seeds). Success rates with 95% Wilson intervals go to `--out`: ``rl_experiment.json``,
 ``rl_experiment.md`` (with the paper's real-robot numbers beside them) and ``rl_experiment.png``.
 
-    make experiment                                   # defaults: var/checkpoints/starter (bootstrapped if missing)
+    make experiment                                   # base: configs/fit_more.yaml, trained once into var/experiment
     make experiment ARGS="--checkpoint DIR --post-training DIR --episodes 40 --eval-seeds 40"
     make experiment ARGS="--smoke"                    # one task, 2 episodes, 2 seeds: a plumbing check
 """
@@ -51,6 +52,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from tqdm import tqdm
 
+from deploy import bootstrap
 from deploy.experiment_report import STRATEGIES, RunResult, Strategy, TrainingStats, write_report
 from deploy.rl_stack import RLStack
 from shared.evaluation.remote import Evaluator, eval_seeds
@@ -59,7 +61,8 @@ from shared.vlwa.checkpoint import read_manifest
 from shared.vlwa.config import PolicyConfig, from_dict
 from shared.wire.schemas.transition import EpisodeSummary
 
-DEFAULT_DATA = Path("var")
+DEFAULT_DATA = Path("var/experiment")
+"""where the base is trained once and cached (`deploy.bootstrap` layout), apart from `make up`'s var/"""
 GATE_SEED0 = 200_000
 """first seed of the outer loop's own evaluation (disjoint from the held-out evaluation's)"""
 
@@ -72,8 +75,10 @@ class ExperimentConfig:
     post_training: Path
     tasks: tuple[str, ...] = ("cube_in_bin", "block_on_mat")
     strategies: tuple[str, ...] = tuple(s.name for s in STRATEGIES)
-    split: str = "stg"
-    episodes: int = 48
+    split: str = "near"
+    guard_tasks: tuple[str, ...] = ("cube_in_bin", "block_on_mat")
+    """post-training tasks the outer loop's candidate must not forget (evaluated on seen)"""
+    episodes: int = 150
     """training episodes per strategy (with the simulated operator)"""
     eval_seeds: int = 40
     envs: int = 2
@@ -81,17 +86,24 @@ class ExperimentConfig:
     """K, the inner loop's measured best (as the services' defaults)"""
     round_at: float = 0.5
     """fraction of the episodes after which the outer loop's round runs"""
-    finetune_steps: int = 300
-    finetune_samples: int = 512
-    gate_seeds: int = 6
-    """seeds of the outer loop's candidate-versus-current evaluation"""
-    margin: float = 0.05
+    finetune_steps: int = 2000
+    finetune_samples: int = 5000
+    finetune_lr: float = 3e-4
+    anchor: float = 1.0
+    """distillation toward the base on the round's post-training samples (FinetuneConfig.anchor)"""
+    merge: float = 1.0
+    gate_seeds: int = 20
+    """seeds per suite of the outer loop's candidate-versus-current evaluation (the tasks gate)"""
     gate: tuple[str, ...] = ("approach", "grasp", "place")
     bound: float = 0.05
     explore_std: float = 0.1
+    intervention_bc: float = 10.0
     utd: float = 2.0
     publish_every: int = 50
     stall_decisions: int = 3
+    operator_budget: int = 300
+    train_max_steps: int = 200
+    """step limit of the training episodes (evaluation keeps the task's)"""
     seed: int = 0
     work: Path = Path("runs/experiment")
 
@@ -125,8 +137,9 @@ def edge_settings(cfg: ExperimentConfig, policy: PolicyConfig, demos: Path | Non
                 "embedding_dim": policy.vlm.dim}  # fmt: skip
     settings = {
         "TANDEM_EDGE_GATE_PHASES": json.dumps(list(cfg.gate)), "TANDEM_EDGE_RESIDUAL": json.dumps(residual),
-        "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": cfg.utd}), "TANDEM_EDGE_PUBLISH_EVERY": str(cfg.publish_every),
-        "TANDEM_EDGE_SEED": str(cfg.seed), "TANDEM_EDGE_DEMO_STRIDE": str(cfg.chunk_steps),
+        "TANDEM_EDGE_TD3": json.dumps({"utd_ratio": cfg.utd, "intervention_bc": cfg.intervention_bc}),
+        "TANDEM_EDGE_PUBLISH_EVERY": str(cfg.publish_every), "TANDEM_EDGE_SEED": str(cfg.seed),
+        "TANDEM_EDGE_DEMO_STRIDE": str(cfg.chunk_steps),
     }  # fmt: skip
     if demos is not None:
         settings["TANDEM_EDGE_DEMOS_DIR"] = str(demos)
@@ -194,10 +207,11 @@ def start_stack(stack: RLStack, cfg: ExperimentConfig, task: str, strategy: Stra
     stack.start_central(
         initial_checkpoint=cfg.checkpoint, post_training_dir=cfg.post_training,
         outer_loop={"enabled": strategy.outer, "every_successes": 1_000_000, "every_minutes": None,
-                    "margin": cfg.margin, "check_interval_s": 0.5},  # rounds only when asked (round_at)
-        finetune={"samples": cfg.finetune_samples, "steps": cfg.finetune_steps, "nproc": 1},
+                    "gate": "tasks", "min_trials": min(20, cfg.gate_seeds), "check_interval_s": 0.5},  # when asked
+        finetune={"samples": cfg.finetune_samples, "steps": cfg.finetune_steps, "lr": cfg.finetune_lr,
+                  "anchor": cfg.anchor, "merge": cfg.merge, "nproc": 1},
         evaluation={"task": task, "split": cfg.split, "seeds": [GATE_SEED0 + i for i in range(cfg.gate_seeds)],
-                    "chunk_steps": cfg.chunk_steps},
+                    "chunk_steps": cfg.chunk_steps, "guard_tasks": list(cfg.guard_tasks)},
     )  # fmt: skip
     stack.start_inference()
     demos = task_demos(cfg.post_training, task, stack.work / "demos") if strategy.inner else None
@@ -218,7 +232,8 @@ def train(
             "--num-envs", str(cfg.envs), "--episodes", str(per_env), "--tasks", json.dumps([task]),
             "--split", cfg.split, "--chunk-steps", str(cfg.chunk_steps), "--seed", str(cfg.seed + 1),
             "--image-size", str(policy.vlm.vision.image_size), "--use-residual", str(strategy.inner).lower(),
-            "--operator.stall-decisions", str(cfg.stall_decisions),
+            "--operator.stall-decisions", str(cfg.stall_decisions), "--operator.budget-steps", str(cfg.operator_budget),
+            "--max-steps", str(cfg.train_max_steps),
         ]
     )  # fmt: skip
     summaries = stack.summaries()
@@ -271,10 +286,18 @@ def run_one(cfg: ExperimentConfig, task: str, strategy: Strategy, policy: Policy
 def parse_args(argv: list[str] | None = None) -> tuple[ExperimentConfig, argparse.Namespace]:
     d = ExperimentConfig(Path(), Path())
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the deployment's data root (`make up`'s var/)")
-    p.add_argument("--checkpoint", type=Path, help="starter VLWA (default <data>/checkpoints/starter, bootstrapped)")
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="where the base is trained and cached")
+    p.add_argument("--profile", default="fit_more", choices=bootstrap.PROFILES, help="the base's training recipe")
+    p.add_argument("--checkpoint", type=Path, help="base VLWA (default <data>/checkpoints/starter, trained once)")
     p.add_argument("--post-training", type=Path, help="post-training demos (default <data>/datasets/post_training)")
     p.add_argument("--tasks", nargs="+", default=list(d.tasks), help="PnP tasks")
+    p.add_argument("--split", default=d.split, help="the training and evaluation split of the tasks")
+    p.add_argument("--guard-tasks", nargs="*", default=list(d.guard_tasks), help="the tasks gate's guards (seen)")
+    p.add_argument("--chunk-steps", type=int, default=d.chunk_steps, help="K: executed prefix of every chunk")
+    p.add_argument("--explore-std", type=float, default=d.explore_std, help="the residual's exploration noise")
+    p.add_argument("--intervention-bc", type=float, default=d.intervention_bc, help="BC weight on interventions")
+    p.add_argument("--operator-budget", type=int, default=d.operator_budget, help="most steps one takeover drives")
+    p.add_argument("--train-max-steps", type=int, default=d.train_max_steps, help="training episodes' step limit")
     p.add_argument("--strategies", nargs="+", default=list(d.strategies), choices=list(d.strategies))
     p.add_argument("--episodes", type=int, default=d.episodes, help="training episodes per strategy and task")
     p.add_argument("--eval-seeds", type=int, default=d.eval_seeds, help="held-out evaluation episodes per run")
@@ -282,8 +305,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[ExperimentConfig, argpars
     p.add_argument("--round-at", type=float, default=d.round_at, help="fraction of the episodes before the round")
     p.add_argument("--finetune-steps", type=int, default=d.finetune_steps, help="optimiser steps of the round")
     p.add_argument("--finetune-samples", type=int, default=d.finetune_samples, help="samples the round draws")
-    p.add_argument("--gate-seeds", type=int, default=d.gate_seeds, help="seeds of the round's own evaluation")
-    p.add_argument("--margin", type=float, default=d.margin, help="publish unless worse than the current by more")
+    p.add_argument("--finetune-lr", type=float, default=d.finetune_lr, help="the round's learning rate")
+    p.add_argument("--anchor", type=float, default=d.anchor, help="distillation weight toward the base (0: off)")
+    p.add_argument("--merge", type=float, default=d.merge, help="candidate = base + merge (update - base)")
+    p.add_argument("--gate-seeds", type=int, default=d.gate_seeds, help="seeds per suite of the round's own evaluation")
     p.add_argument("--stall-decisions", type=int, default=d.stall_decisions, help="simulated operator takes over")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--work", type=Path, default=d.work, help="logs and the services' data, per task and strategy")
@@ -293,20 +318,21 @@ def parse_args(argv: list[str] | None = None) -> tuple[ExperimentConfig, argpars
     checkpoint = args.checkpoint or args.data / "checkpoints" / "starter"
     post_training = args.post_training or args.data / "datasets" / "post_training"
     if args.checkpoint is None and not (checkpoint / "manifest.json").is_file():
-        from deploy import bootstrap
-
-        bootstrap.run(args.data)
+        bootstrap.run(args.data, "quick" if args.smoke else args.profile)
     cfg = ExperimentConfig(
         checkpoint=checkpoint.absolute(), post_training=post_training.absolute(), tasks=tuple(args.tasks),
-        strategies=tuple(args.strategies), episodes=args.episodes, eval_seeds=args.eval_seeds, envs=args.envs,
+        strategies=tuple(args.strategies), split=args.split, guard_tasks=tuple(args.guard_tasks),
+        episodes=args.episodes, eval_seeds=args.eval_seeds, envs=args.envs, chunk_steps=args.chunk_steps,
         round_at=args.round_at, finetune_steps=args.finetune_steps, finetune_samples=args.finetune_samples,
-        gate_seeds=args.gate_seeds, margin=args.margin, stall_decisions=args.stall_decisions, seed=args.seed,
-        work=args.work,
+        finetune_lr=args.finetune_lr, anchor=args.anchor, merge=args.merge, gate_seeds=args.gate_seeds,
+        explore_std=args.explore_std, intervention_bc=args.intervention_bc, stall_decisions=args.stall_decisions,
+        operator_budget=args.operator_budget, train_max_steps=args.train_max_steps, seed=args.seed, work=args.work,
     )  # fmt: skip
     if args.smoke:
         cfg = replace(
-            cfg, tasks=cfg.tasks[:1], episodes=2, eval_seeds=2, finetune_steps=3, finetune_samples=16, gate_seeds=1
-        )
+            cfg, tasks=cfg.tasks[:1], guard_tasks=cfg.guard_tasks[:1], episodes=2, eval_seeds=2, finetune_steps=3,
+            finetune_samples=16, gate_seeds=1, train_max_steps=40,
+        )  # fmt: skip
     return cfg, args
 
 

@@ -131,8 +131,10 @@ def markdown(results: Sequence[RunResult], meta: dict[str, Any]) -> str:
         f"- starter VLWA `{meta['checkpoint']}`; post-training demonstrations `{meta['post_training']}`",
         f"- budget per task and strategy: {cfg['episodes']} training episodes ({cfg['envs']} envs, simulated "
         f"operator after {cfg['stall_decisions']} stalled decisions), outer-loop round after "
-        f"{_pct(cfg['round_at'])} of them ({cfg['finetune_steps']} steps on {cfg['finetune_samples']} samples, "
-        f"published unless worse by > {cfg['margin']} on {cfg['gate_seeds']} seeds of its own), "
+        f"{_pct(cfg['round_at'])} of them ({cfg['finetune_steps']} steps at lr {cfg['finetune_lr']} on "
+        f"{cfg['finetune_samples']} samples, distillation anchor {cfg['anchor']}, merge {cfg['merge']}; published "
+        f"by the tasks gate on {cfg['gate_seeds']} seeds per suite of its own, guards "
+        f"{', '.join(cfg['guard_tasks']) or 'none'} on seen), "
         f"{cfg['eval_seeds']} evaluation seeds; residual bound {cfg['bound']}, gated phases "
         f"{', '.join(cfg['gate'])}",
         "",

@@ -89,7 +89,7 @@ def start_services(stack: Stack, net: Network, base_env: dict[str, str], timeout
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("var"), help="data, checkpoints, logs (default ./var)")
-    parser.add_argument("--profile", choices=["quick", "full"], default="quick", help="starter VLWA training recipe")
+    parser.add_argument("--profile", choices=bootstrap.PROFILES, default="quick", help="starter VLWA training recipe")
     parser.add_argument("--timeout-s", type=float, default=300.0, help="how long a service may take to get healthy")
     parser.add_argument("--port-offset", type=int, default=0, help="add this to every port (two stacks on one host)")
     args = parser.parse_args(argv)

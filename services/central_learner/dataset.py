@@ -4,7 +4,9 @@ Three sources, each a list of `SourceEpisode` (an episode file and the step rang
 
 - ``post_training``: the curated demonstrations (a curation manifest's kept ``explicit`` episodes and
   their valid steps, or every complete episode of a directory);
-- ``rollouts``: forwarded episodes that succeeded (every step);
+- ``rollouts``: the autonomous steps of forwarded episodes that succeeded: every step of an episode
+  without a takeover, and only what follows the last takeover of one with takeovers (the policy's steps
+  before a takeover are the stall the operator came to fix, not behaviour to imitate);
 - ``interventions``: the operators' intervention segments of forwarded episodes (their steps only,
   whether the episode succeeded or not).
 
@@ -111,15 +113,15 @@ def draw(episodes: Sequence[SourceEpisode], n: int, rng: np.random.Generator) ->
 
 
 def forwarded_episodes(record: StoredEpisode, path: Path) -> list[SourceEpisode]:
-    """What one stored episode contributes: all of it when it succeeded, and its intervention segments."""
+    """What one stored episode contributes: its autonomous finish when it succeeded (all of it without a
+    takeover, the steps after the last takeover with one) and its intervention segments."""
+    n = record.num_steps
+    spans = tuple((s.start_step, min(s.end_step, n)) for s in record.segments if s.start_step < min(s.end_step, n))
     out = []
     if record.success:
-        out.append(SourceEpisode("rollouts", path, ((0, record.num_steps),), record.episode_id))
-    spans = tuple(
-        (s.start_step, min(s.end_step, record.num_steps))
-        for s in record.segments
-        if s.start_step < min(s.end_step, record.num_steps)
-    )
+        finish = max((end for _, end in spans), default=0)
+        if finish < n:
+            out.append(SourceEpisode("rollouts", path, ((finish, n),), record.episode_id))
     if spans:
         out.append(SourceEpisode("interventions", path, spans, record.episode_id))
     return out

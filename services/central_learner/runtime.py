@@ -28,7 +28,7 @@ from services.central_learner.metrics import Metrics
 from services.central_learner.nodes import NodeTable
 from services.central_learner.outer_loop import Evaluate, Finetune, OuterLoop, ScoreBook
 from services.central_learner.settings import CentralSettings
-from shared.evaluation.outer import HarnessEvaluate
+from shared.evaluation.outer import HarnessEvaluate, suite_name
 from shared.weights.artifacts import ArtifactStore, bundle
 from shared.weights.publisher import WeightPublisher
 from shared.weights.registry import WeightRegistry
@@ -55,8 +55,7 @@ class CentralRuntime:
         self._finetune = finetune or FinetuneJob(settings.finetune)
         ev = settings.evaluation
         self._evaluate = evaluate or HarnessEvaluate(
-            tasks=(ev.task,),
-            split=ev.split,
+            suites=((ev.task, ev.split), *((task, ev.guard_split) for task in ev.guard_tasks)),
             embodiment=ev.embodiment,
             chunk_steps=ev.chunk_steps,
             max_steps=ev.max_steps,
@@ -74,6 +73,10 @@ class CentralRuntime:
         self.started = False
         self._stop = threading.Event()
         self._heartbeat_thread: threading.Thread | None = None
+
+    def _evaluate_target(self) -> str:
+        """The gate's target suite: the evaluation's task on its split."""
+        return suite_name(self.settings.evaluation.task, self.settings.evaluation.split)
 
     def start(self) -> None:
         s = self.settings
@@ -103,7 +106,7 @@ class CentralRuntime:
         self.outer_loop = OuterLoop(
             self.publisher, self.episodes, self.dataset, self.scores, self.metrics, config=s.outer_loop,
             finetune=self._finetune, evaluate=self._evaluate, seeds=s.evaluation.seeds, work_dir=s.data_dir,
-            samples=s.finetune.samples, seed=s.finetune.seed, targets=(s.evaluation.task,),
+            samples=s.finetune.samples, seed=s.finetune.seed, targets=(self._evaluate_target(),),
         ).start()  # fmt: skip
         self._presence = Presence(self.session, ROLE, s.node_id)
         self._heartbeat_thread = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)

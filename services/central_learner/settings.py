@@ -73,6 +73,15 @@ class FinetuneConfig(BaseModel):
     lr: float = Field(1e-4, gt=0, description="AdamW learning rate")
     weight_decay: float = Field(0.0, ge=0)
     grad_clip: float = Field(1.0, gt=0, description="max global gradient norm")
+    anchor: float = Field(
+        0.0,
+        ge=0,
+        description="weight of the distillation toward the base on the set's post-training samples, which then "
+        "train on it instead of on their demonstrations (0: off)",
+    )
+    merge: float = Field(
+        1.0, gt=0, le=1, description="candidate = base + merge * (updated - base): below 1 interpolates toward the base"
+    )
     seed: int = Field(0, ge=0)
     nproc: int = Field(1, ge=1, le=64, description="torchrun processes (DDP ranks) on this machine")
     backend: Literal["auto", "gloo", "nccl"] = Field("auto", description="auto: NCCL with GPUs, else gloo")
@@ -86,10 +95,11 @@ class EvaluationConfig(BaseModel):
 
     embodiment: str = "arm7"
     task: str = Field("cube_in_bin", description="the target task of the outer loop")
+    split: str = Field("seen", description="the target task's split")
     guard_tasks: list[str] = Field(
-        default_factory=list, description="other post-training tasks a candidate must not forget (the tasks gate)"
+        default_factory=list, description="post-training tasks a candidate must not forget (the tasks gate)"
     )
-    split: str = "seen"
+    guard_split: str = Field("seen", description="the split the guard tasks are evaluated on (post-training's)")
     seeds: list[int] = Field(default_factory=lambda: [100_000, 100_001, 100_002, 100_003], min_length=1)
     max_steps: int | None = Field(None, ge=1, description="steps per trial (default: the task's limit)")
     chunk_steps: int = Field(4, ge=1, description="steps of each predicted chunk executed before replanning")

@@ -7,12 +7,18 @@ the frozen world-model features once, and runs `steps` AdamW steps on `batch_siz
 per step. Under DistributedDataParallel the gradients are averaged across ranks before every step, so
 every rank applies the same update to the same weights (rank 0's, broadcast when DDP wraps the model).
 
+Two guards against forgetting the post-training tasks while the new data is learnt, both off by default:
+`FinetuneConfig.anchor` (the set's post-training samples train on `losses.distillation_loss` toward a
+frozen copy of the base instead of on their demonstrations) and `FinetuneConfig.merge` (the candidate is
+interpolated between base and update, as in WiSE-FT).
+
 This is the central learner's own update; the stage-3 trainer (`services.central_learner.train`) can
 replace it through `OuterLoop(finetune=...)`.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 from collections.abc import Sequence
@@ -28,6 +34,8 @@ from services.central_learner.settings import FinetuneConfig
 from services.central_learner.training.samples import chunk_sample
 from shared.recording import Episode, read_episode
 from shared.vlwa import PolicyBatch, TrainSample, VLWAPolicy
+from shared.vlwa.losses import distillation_loss
+from shared.vlwa.networks import PolicyModel
 from shared.vlwa.observation import Observation
 
 
@@ -46,13 +54,21 @@ def build_samples(policy: VLWAPolicy, refs: Sequence[SampleRef]) -> list[TrainSa
 class _Objective(nn.Module):
     """The loss as a module's forward, so DDP's gradient hooks see every parameter it touches."""
 
-    def __init__(self, policy: VLWAPolicy) -> None:
+    def __init__(self, policy: VLWAPolicy, teacher: PolicyModel | None, anchor: float) -> None:
         super().__init__()
         self.model = policy.model
         self._policy = policy
+        self._teacher = (teacher,)  # a tuple: not a submodule, so DDP neither syncs nor trains it
+        self._anchor = anchor
 
-    def forward(self, batch: PolicyBatch, generator: torch.Generator) -> Tensor:
-        return self._policy.loss(batch, generator)[0]
+    def forward(self, batch: PolicyBatch, anchored: PolicyBatch | None, generator: torch.Generator) -> Tensor:
+        loss = self._policy.loss(batch, generator)[0]
+        teacher = self._teacher[0]
+        if anchored is not None and teacher is not None:
+            loss = loss + self._anchor * distillation_loss(
+                self.model, teacher, self._policy.config, anchored, generator
+            )
+        return loss
 
 
 @dataclass(frozen=True)
@@ -83,10 +99,21 @@ def run_update(
     """Train `policy` in place on this rank's shard of `refs` (DDP when `world_size` > 1)."""
     if not refs:
         raise ValueError("update: an empty training set")
-    shard = list(refs[rank::world_size]) or list(refs[:1])
+    anchoring = config.anchor > 0
+    learnt = [r for r in refs if not (anchoring and r.source == "post_training")]
+    kept = [r for r in refs if anchoring and r.source == "post_training"]
+    if not learnt:
+        raise ValueError("update: with anchor > 0, a set of post-training samples only has nothing to learn")
     device = device or torch.device("cpu")
-    batch = policy.precompute_wm_features(policy.prepare(build_samples(policy, shard)))
-    objective: nn.Module = _Objective(policy).to(device)
+
+    def batch_of(part: list[SampleRef]) -> PolicyBatch:
+        shard = part[rank::world_size] or part[:1]
+        return policy.precompute_wm_features(policy.prepare(build_samples(policy, shard)))
+
+    batch = batch_of(learnt)
+    anchored = batch_of(kept) if kept else None
+    base = copy.deepcopy(policy.model).eval().requires_grad_(False) if anchoring or config.merge < 1 else None
+    objective: nn.Module = _Objective(policy, base, config.anchor).to(device)
     if world_size > 1:
         objective = nn.parallel.DistributedDataParallel(
             objective,
@@ -102,14 +129,27 @@ def run_update(
     policy.model.train()
     for _ in range(config.steps):
         idx = torch.from_numpy(rng.integers(len(batch), size=per_rank))
-        loss = objective(_to(batch[idx], device), generator)
+        kept_batch = None
+        if anchored is not None:
+            kept_batch = _to(anchored[torch.from_numpy(rng.integers(len(anchored), size=per_rank))], device)
+        loss = objective(_to(batch[idx], device), kept_batch, generator)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
         optimiser.step()
         losses.append(float(loss.detach()))
     policy.model.eval()
+    if base is not None and config.merge < 1:
+        interpolate_weights(policy.model, base, config.merge)
     return UpdateResult(losses, weights_digest(policy))
+
+
+@torch.no_grad()
+def interpolate_weights(model: PolicyModel, base: PolicyModel, alpha: float) -> None:
+    """model <- base + alpha (model - base), on every floating-point parameter (the frozen LAC-WM is equal in both)."""
+    for p, p0 in zip(model.parameters(), base.parameters(), strict=True):
+        if p.is_floating_point():
+            p.copy_(p0 + alpha * (p - p0))
 
 
 def _to(batch: PolicyBatch, device: torch.device) -> PolicyBatch:

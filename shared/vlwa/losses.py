@@ -1,4 +1,5 @@
-"""The stage-2/3 training objective on a `PolicyBatch`: flow matching, FAST, VQA and the object offset."""
+"""The stage-2/3 training objective on a `PolicyBatch` (flow matching, FAST, VQA and the object offset),
+and the outer loop's distillation toward a frozen base."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import torch
 from torch import Tensor
 
 from shared.vlwa.config import PolicyConfig
+from shared.vlwa.expert import ExpertContext
+from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau
 from shared.vlwa.inputs import wm_features
 from shared.vlwa.networks import PolicyModel
 from shared.vlwa.policy_io import PolicyBatch
@@ -23,17 +26,8 @@ def policy_loss(
     if bool(batch.has_action.any()):
         rows = batch.has_action.nonzero()[:, 0]
         sub = batch[rows]
-        if sub.wm_features is not None:
-            D, D_valid = sub.wm_features, sub.wm_valid
-        else:
-            D, D_valid = wm_features(model, sub.obs)
-        drop = config.expert.wm_drop
-        if D_valid is not None and drop > 0 and model.training:
-            D_valid = D_valid & (torch.rand(len(rows), generator=generator) >= drop)[:, None]
-        ctx = model.expert.context(
-            U[rows], U_valid[rows], state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid,
-            offset=model.object_token(U[rows], U_valid[rows]),
-        )  # fmt: skip
+        drop = config.expert.wm_drop if model.training else 0.0
+        ctx = expert_context(model, U[rows], U_valid[rows], sub, wm_drop=drop, generator=generator)
         fm = model.expert.loss(ctx, sub.action, sub.action_mask, generator)
         total = total + config.lambda_fm * fm
         terms["fm"] = fm.item()
@@ -56,3 +50,53 @@ def policy_loss(
         terms["object"] = obj.item()
     terms["total"] = total.item()
     return total, terms
+
+
+def expert_context(
+    model: PolicyModel,
+    U: Tensor,
+    U_valid: Tensor,
+    sub: PolicyBatch,
+    *,
+    wm_drop: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> ExpertContext:
+    """C_t of `sub`'s samples (U, U_valid: their VLM tokens); D_t dropped per sample with probability `wm_drop`."""
+    if sub.wm_features is not None:
+        D, D_valid = sub.wm_features, sub.wm_valid
+    else:
+        D, D_valid = wm_features(model, sub.obs)
+    if D_valid is not None and wm_drop > 0:
+        D_valid = D_valid & (torch.rand(len(U), generator=generator) >= wm_drop)[:, None]
+    return model.expert.context(
+        U, U_valid, state=sub.state, state_mask=sub.state_mask, D=D, D_valid=D_valid,
+        offset=model.object_token(U, U_valid),
+    )  # fmt: skip
+
+
+def distillation_loss(
+    model: PolicyModel,
+    teacher: PolicyModel,
+    config: PolicyConfig,
+    batch: PolicyBatch,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """The masked flow-matching distance between `model`'s and `teacher`'s velocities on `batch`'s action
+    samples, at the same (x_tau, tau) on the same inputs (x_tau on the path to the recorded chunk).
+
+    Why the teacher's velocity and not the recorded chunk: it holds the student to the base's behaviour
+    where the batch is (the post-training tasks), noise-free, instead of refitting noisy demonstrations;
+    replaying the demonstrations themselves still let the outer loop forget."""
+    rows = batch.has_action.nonzero()[:, 0]
+    if len(rows) == 0:
+        return torch.zeros(())
+    sub = batch[rows]
+    eps = torch.randn(sub.action.shape, generator=generator, device=sub.action.device)
+    tau = sample_tau(len(rows), generator, sub.action.device, config.expert.tau_schedule)
+    x_tau = interpolate(eps, sub.action, tau)
+    with torch.no_grad():
+        U_t, valid_t = teacher.vlm(sub.obs)
+        v_teacher = teacher.expert.velocity(expert_context(teacher, U_t, valid_t, sub), x_tau, tau)
+    U, U_valid = model.vlm(sub.obs)
+    v = model.expert.velocity(expert_context(model, U, U_valid, sub), x_tau, tau)
+    return masked_fm_loss(v, v_teacher, sub.action_mask)

@@ -57,17 +57,27 @@ def test_draws_weigh_episodes_by_their_usable_steps() -> None:
     assert 0.87 < share < 0.93
 
 
-def test_a_stored_episode_feeds_rollouts_when_successful_and_interventions_on_its_segments(
+def test_a_stored_episode_feeds_its_autonomous_finish_when_successful_and_interventions_on_its_segments(
     tmp_path: Path, demos: list[Path]
 ) -> None:
     store = EpisodeStore(tmp_path / "episodes")
-    ok = store.store(forwarded(demos[0], "ep-ok", success=True, segments=[(8, 16)]), "1-0")
+    clean = store.store(forwarded(demos[0], "ep-clean", success=True), "1-0")
+    ok = store.store(forwarded(demos[0], "ep-ok", success=True, segments=[(8, 16), (20, 24)]), "1-1")
     failed = store.store(forwarded(demos[1], "ep-failed", success=False, segments=[(0, 8), (40, 10_000)]), "2-0")
-    assert ok is not None and failed is not None
+    taken = store.store(forwarded(demos[2], "ep-taken", success=True, segments=[(5, 10_000)]), "3-0")
+    assert clean is not None and ok is not None and failed is not None and taken is not None
+    assert [(e.source, e.spans) for e in forwarded_episodes(clean, store.path(clean))] == [
+        ("rollouts", ((0, clean.num_steps),))
+    ]
+    # the steps before a takeover (0-8, 16-20) are the stall it fixed: only the finish after the last one trains
     a = forwarded_episodes(ok, store.path(ok))
-    assert [(e.source, e.spans) for e in a] == [("rollouts", ((0, ok.num_steps),)), ("interventions", ((8, 16),))]
+    assert [(e.source, e.spans) for e in a] == [
+        ("rollouts", ((24, ok.num_steps),)), ("interventions", ((8, 16), (20, 24))),
+    ]  # fmt: skip
     b = forwarded_episodes(failed, store.path(failed))
     assert [(e.source, e.spans) for e in b] == [("interventions", ((0, 8), (40, failed.num_steps)))]
+    # the operator drove to the end: nothing autonomous to learn from
+    assert [e.source for e in forwarded_episodes(taken, store.path(taken))] == ["interventions"]
 
 
 def test_training_set_mixes_the_three_sources_by_ratio(tmp_path: Path, demos: list[Path]) -> None:

@@ -30,7 +30,7 @@ from tests.central_learner.conftest import KEY, forwarded
 
 TINY = FinetuneConfig(samples=16, steps=2, batch_size=4)
 EVAL = EvaluationConfig(seeds=[100_000], max_steps=16)
-HARNESS = HarnessEvaluate(tasks=(EVAL.task,), split=EVAL.split, chunk_steps=EVAL.chunk_steps, max_steps=EVAL.max_steps)
+HARNESS = HarnessEvaluate(suites=((EVAL.task, EVAL.split),), chunk_steps=EVAL.chunk_steps, max_steps=EVAL.max_steps)
 
 
 class World:
@@ -88,7 +88,7 @@ def test_a_round_after_n_successes_publishes_a_candidate_not_worse_than_the_curr
     v2 = registry.get("vlwa", 2)
     assert v2.status == "published" and v2.parent == 1 and v2.metrics == report.candidate_scores
     assert set(v2.metrics) == {"success_rate", "task_score", "trials"} | {
-        f"{k}/{EVAL.task}" for k in ("score", "successes", "trials")
+        f"{k}/{EVAL.task}@{EVAL.split}" for k in ("score", "successes", "trials")
     }
     assert (v2.data.episodes, v2.data.successes) == (3 + 3, 2) and v2.data.notes.startswith(ROUND_TAG)
     assert world.publisher.current is not None and world.publisher.current.manifest.version == 2

@@ -43,8 +43,9 @@ def meta() -> dict:
         "load_end": (4.0, 5.0, 6.0), "wall_s": 600.0, "finished": "2026-12-24 12:00 UTC",
         "machine": "Test CPU, 2 cores, no GPU",
         "load_1min": {"mean": 3.5, "max": 7.0, "samples": 40},
-        "config": {"split": "stg", "episodes": 4, "envs": 2, "stall_decisions": 2, "round_at": 0.5,
-                   "finetune_steps": 100, "finetune_samples": 256, "margin": 0.05, "gate_seeds": 6,
+        "config": {"split": "near", "episodes": 4, "envs": 2, "stall_decisions": 2, "round_at": 0.5,
+                   "finetune_steps": 100, "finetune_samples": 256, "finetune_lr": 3e-4, "anchor": 1.0,
+                   "merge": 1.0, "guard_tasks": ["cube_in_bin"], "gate_seeds": 6,
                    "eval_seeds": 20, "bound": 0.05, "gate": ["approach", "grasp", "place"]},
     }  # fmt: skip
 

@@ -158,5 +158,6 @@ def test_outer_loop_adapters(trained: Path, episodes_dir: Path, tmp_path: Path) 
     tuned = VLWAPolicy.load(out)
     assert tuned.info.parent_version == "tiny/stage3" and tuned.info.version == "candidate"
     assert weights_digest(tuned) != weights_digest(VLWAPolicy.load(trained / "stage3" / "policy"))
-    scores = HarnessEvaluate(tasks=("cube_in_bin",))(out, [1, 2])
-    assert scores["trials"] == 2 and 0 <= scores["success_rate"] <= 1 and "score/cube_in_bin" in scores
+    scores = HarnessEvaluate(suites=(("cube_in_bin", "near"), ("block_on_mat", "seen")), max_steps=8)(out, [1, 2])
+    assert scores["trials"] == 4 and scores["trials/cube_in_bin@near"] == scores["trials/block_on_mat@seen"] == 2
+    assert scores["success_rate"] == scores["successes/cube_in_bin@near"] / 2  # the target's rate alone
