@@ -55,11 +55,35 @@ def make_job(
         problem = adapter_mismatch(adapter, served)
         if problem is not None:
             raise ActError(409, "adapter_mismatch", f"residual_adapter: {name!r}: {problem}", field="residual_adapter")
+    prefix, delay = None, 0
+    if request.rtc is not None:
+        prefix, delay = rtc_prefix(request, served)
+    state = np.asarray(request.state, dtype=np.float64)
     return Job(
-        PolicyRequest(views, request.instruction, np.asarray(request.state, dtype=np.float64), request.embodiment),
+        PolicyRequest(views, request.instruction, state, request.embodiment, prefix=prefix, delay=delay),
         mode=request.mode,
         seed=request.seed,
         noise_scale=request.noise_scale,
         adapter=name,
         camera_world=camera_world,
     )
+
+
+def rtc_prefix(request: ActRequest, served: Served) -> tuple[NDArray[np.float64], int]:
+    """The real-time-chunking prefix as the policy takes it; 4xx when it cannot belong to the served chunk."""
+    rtc = request.rtc
+    assert rtc is not None
+    if rtc.model_version != served.version:
+        raise ActError(
+            409, "prefix_version",
+            f"rtc.model_version: the prefix comes from v{rtc.model_version}, v{served.version} is served "
+            "(send this request without rtc, then chunk on from its answer)",
+            field="rtc.model_version",
+        )  # fmt: skip
+    horizon = served.policy.config.expert.horizon
+    if len(rtc.actions) > horizon:
+        raise ActError(
+            422, "invalid_request", f"rtc.actions: {len(rtc.actions)} actions, the served chunk has {horizon}",
+            field="rtc.actions",
+        )  # fmt: skip
+    return np.asarray(rtc.actions, dtype=np.float64), rtc.delay

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from services.inference.frames import native_to_world
 from shared.core.embodiments import get_embodiment
 from shared.vlwa import ActResult, PolicyRequest, VLWAPolicy
+from shared.vlwa.inference import freeze_prefix
 from shared.vlwa.residual import ResidualActor, apply_residual
 from shared.wire.schemas.manifest import WeightManifest
 
@@ -163,7 +164,10 @@ def _outcome(
 ) -> ServedChunk | Exception:
     emb = get_embodiment(job.request.embodiment)
     canonical, residual_version = (result.canonical, None) if ref is None else ref
-    native = result.native if ref is None else served.policy.action_space.native(emb, canonical, job.request.state)
+    if ref is not None:  # the residual refines the (inpainted) chunk; the frozen prefix steps stay the previous chunk's
+        native = freeze_prefix(served.policy.action_space.native(emb, canonical, job.request.state), job.request)
+    else:
+        native = result.native
     world = None if job.camera_world is None else native_to_world(emb, native, job.camera_world)
     # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
     if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):

@@ -22,6 +22,7 @@ from shared.core.canonical import CANONICAL_DIM
 from shared.vlwa.config import ExpertConfig
 from shared.vlwa.flow import interpolate, masked_fm_loss, sample_tau, target_velocity, velocity_from_clean
 from shared.vlwa.layers import KV, Block, KVBuffer, PrefixKV, TimeEmbedding, additive_mask, compact, key_mask, sincos_1d
+from shared.vlwa.rtc import DEFAULT_CAP, guidance_weight
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,10 @@ class ExpertContext:
 
     kv: tuple[KV, ...]
     mask: Tensor
+
+    def select(self, rows: Tensor) -> ExpertContext:
+        """The context of the samples `rows` (an index tensor) only."""
+        return ExpertContext(tuple((k[rows], v[rows]) for k, v in self.kv), self.mask[rows])
 
 
 class ActionExpert(nn.Module):
@@ -116,6 +121,33 @@ class ActionExpert(nn.Module):
         for k in range(n):
             x = torch.add(x, self._velocity(ctx, x, taus[k], token_bias[k : k + 1], kv), alpha=1.0 / n)
         return x
+
+    def sample_inpainted(
+        self,
+        ctx: ExpertContext,
+        noise: Tensor,
+        target: Tensor,
+        weights: Tensor,
+        *,
+        steps: int | None = None,
+        cap: float = DEFAULT_CAP,
+    ) -> Tensor:
+        """`sample` guided towards `target` (B, H, 130) where `weights` (B, H, 130) > 0: real-time
+        chunking's inpainting (`shared.vlwa.rtc`). Needs autograd (a vector-Jacobian product through the
+        network per step), so it runs with gradients on for x only and returns a detached chunk."""
+        n = steps or self.config.flow_steps
+        taus = torch.arange(n, dtype=noise.dtype, device=noise.device) / n
+        token_bias = self.queries + self.time(taus)[:, None]
+        x = noise
+        for k in range(n):
+            tau = taus[k]
+            with torch.enable_grad():
+                xg = x.detach().requires_grad_(True)
+                v = self._velocity(ctx, xg, tau, token_bias[k : k + 1], ctx.kv)
+                y_hat = xg + (1.0 - tau) * v
+                (vjp,) = torch.autograd.grad(y_hat, xg, grad_outputs=weights * (target - y_hat))
+            x = x + (v.detach() + guidance_weight(tau, cap) * vjp) / n
+        return x.detach()
 
     def loss(
         self, ctx: ExpertContext, actions: Tensor, mask: Tensor, generator: torch.Generator | None = None

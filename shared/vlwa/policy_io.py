@@ -29,12 +29,18 @@ class PolicyInfo:
 class PolicyRequest:
     """One observation for the model to act on (what the inference service makes of a wire `ActRequest`).
 
-    `state` is the embodiment's native (d_e,) state (NaN = not measured)."""
+    `state` is the embodiment's native (d_e,) state (NaN = not measured). `prefix` asks for real-time
+    chunking (`shared.vlwa.rtc`): the previous chunk's (P, d_e) native targets that had not run when this
+    observation was taken (P <= H; ee poses in this request's conditioning camera frame), of which `delay`
+    run before the new chunk can; the new chunk then begins with exactly those `delay` targets and leaves
+    the rest of the previous plan smoothly."""
 
     views: Mapping[str, NDArray | None]
     instruction: str
     state: NDArray
     embodiment: str
+    prefix: NDArray | None = None
+    delay: int = 0
 
 
 @dataclass(frozen=True)

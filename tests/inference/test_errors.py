@@ -181,3 +181,19 @@ def test_no_model_is_503_until_the_announced_version_loads(
     gated_announcement.wait_ready(server)
     r = server.http.post("/act", json=body())
     assert r.status_code == 200 and r.json()["model_version"] == gated_announcement.version, r.text
+
+
+def test_a_real_time_chunking_prefix_is_honoured_and_its_errors_name_the_field(live: LiveServer) -> None:
+    served = live.version()["model_version"]
+    first = live.http.post("/act", json=body(seed=1)).json()
+    rest = first["native"][4:]  # the previous chunk after 4 executed steps
+    answer = live.http.post("/act", json=body(seed=2, rtc={"actions": rest, "delay": 3, "model_version": served}))
+    assert answer.status_code == 200, answer.text
+    assert answer.json()["native"][:3] == rest[:3]  # the steps that run meanwhile, exactly
+    rtc = {"actions": rest, "delay": 3, "model_version": served + 1}
+    refused(live, body(rtc=rtc), 409, "rtc.model_version", f"v{served + 1}", f"v{served} is served")
+    too_long = {"actions": first["native"] * 2, "delay": 0, "model_version": served}
+    refused(live, body(rtc=too_long), 422, "rtc.actions", "the served chunk has")
+    narrow = {"actions": [row[:-1] for row in rest], "delay": 0, "model_version": served}
+    refused(live, body(rtc=narrow), 422, "rtc", "values arm7 needs")
+    refused(live, body(rtc={"actions": rest, "delay": len(rest) + 1, "model_version": served}), 422, "rtc", "exceeds")

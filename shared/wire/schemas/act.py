@@ -52,6 +52,32 @@ class ImageData(BaseModel):
         return self
 
 
+class RTCPrefix(BaseModel):
+    """Real-time chunking: the new chunk is inpainted onto what the previous one still has to run."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    actions: list[list[float]] = Field(
+        min_length=1,
+        description="(P, d_e) native targets of the previous chunk not yet executed when this request's observation "
+        "was taken, in order (ee targets in this request's conditioning camera frame); 1 <= P <= the horizon",
+    )
+    delay: int = Field(
+        ge=0,
+        description="how many of `actions` execute before this chunk arrives, in control steps, counted from the "
+        "actions the robot consumed while earlier requests were in flight (not from wall time); <= P",
+    )
+    model_version: int = Field(ge=0, description="the VLWA version that produced `actions` (another is refused, 409)")
+
+    @model_validator(mode="after")
+    def _delay_within(self) -> RTCPrefix:
+        if self.delay > len(self.actions):
+            raise ValueError(f"delay {self.delay} exceeds the {len(self.actions)} actions of the prefix")
+        if not all(math.isfinite(x) for row in self.actions for x in row):
+            raise ValueError("actions must be finite")
+        return self
+
+
 class ActRequest(BaseModel):
     """Everything the policy needs for one action chunk, plus ids for tracing."""
 
@@ -76,6 +102,9 @@ class ActRequest(BaseModel):
     noise_scale: float = Field(
         1.0, ge=0.0, le=1.0, description="scale of the flow's starting noise: 1 samples the policy, 0 its one chunk"
     )
+    rtc: RTCPrefix | None = Field(
+        None, description="real-time chunking: the previous chunk's unexecuted rest (the answer begins with its delay)"
+    )
 
     @field_validator("embodiment")
     @classmethod
@@ -92,6 +121,16 @@ class ActRequest(BaseModel):
             raise ValueError(f"state has {len(v)} values, {emb.name} needs {emb.native_dim}")
         if not all(math.isfinite(x) for x in v):
             raise ValueError("state values must be finite")
+        return v
+
+    @field_validator("rtc")
+    @classmethod
+    def _prefix_width(cls, v: RTCPrefix | None, info: ValidationInfo) -> RTCPrefix | None:
+        emb = EMBODIMENTS.get(info.data.get("embodiment", ""))
+        if v is not None and emb is not None:
+            bad = [i for i, row in enumerate(v.actions) if len(row) != emb.native_dim]
+            if bad:
+                raise ValueError(f"actions rows {bad[:5]} do not have the {emb.native_dim} values {emb.name} needs")
         return v
 
     @field_validator("images")
