@@ -80,6 +80,7 @@ class RateSample(BaseModel):
     vlwa_version: int | None
     success_rate: float
     intervention_rate: float
+    autonomous_rate: float = Field(0.0, description="succeeded without the operator (an older edge sends none)")
     episodes: float
 
 
@@ -243,6 +244,7 @@ class NodeTable:
                 vlwa_version=hb.vlwa_version,
                 success_rate=hb.stats["success_rate"],
                 intervention_rate=hb.stats.get("intervention_rate", 0.0),
+                autonomous_rate=hb.stats.get("autonomous_rate", 0.0),
                 episodes=hb.stats.get("episodes", 0.0),
             )
         )

@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
+from dataclasses import dataclass
 from datetime import UTC, datetime
 
 from pydantic import BaseModel, Field
@@ -20,6 +21,17 @@ from shared.wire.schemas.operator import EmergencyStop, Pause, Release, Resume, 
 from shared.wire.schemas.transition import EpisodeSummary, Transition
 
 ALL_ENVS = "all"
+
+
+@dataclass(frozen=True)
+class Rates:
+    success: float
+    """succeeded, with or without the operator's help"""
+    interventions: float
+    """had at least one intervention"""
+    autonomous: float
+    """succeeded without any intervention: what the policy does alone"""
+    episodes: int
 
 
 class EnvInfo(BaseModel):
@@ -135,14 +147,22 @@ class EnvTable:
         with self._lock:
             return self._episodes.get(episode_id)
 
-    def rates(self, window: int) -> tuple[float, float, int]:
-        """(success rate, intervention rate, episodes) over the last `window` complete episodes."""
+    def rates(self, window: int, model_version: int | None = None) -> Rates:
+        """Rates over the last `window` complete episodes (of `model_version` only, when given)."""
         with self._lock:
-            recent = [r for r in self._episodes.values() if r.summary.complete][-window:]
-        if not recent:
-            return 0.0, 0.0, 0
+            recent = [
+                r for r in self._episodes.values()
+                if r.summary.complete and (model_version is None or r.summary.model_version == model_version)
+            ][-window:]  # fmt: skip
         n = len(recent)
-        return sum(r.success for r in recent) / n, sum(r.summary.interventions > 0 for r in recent) / n, n
+        if not n:
+            return Rates(0.0, 0.0, 0.0, 0)
+        return Rates(
+            success=sum(r.success for r in recent) / n,
+            interventions=sum(r.summary.interventions > 0 for r in recent) / n,
+            autonomous=sum(r.success and r.summary.interventions == 0 for r in recent) / n,
+            episodes=n,
+        )
 
     def _with_live(self, env: EnvInfo) -> EnvInfo:
         seen = self._seen.get(env.env_id)

@@ -160,9 +160,9 @@ class EdgeRuntime:
         self.envs.finish(EpisodeRecord(summary=s, segments=segments, forwarded=queued))
         outcome = "incomplete" if not s.complete else "success" if success else "failure"
         self.metrics.episodes.labels(outcome).inc()
-        rate, interventions, _ = self.envs.rates(self.settings.stats_window)
-        self.metrics.success_rate.set(rate)
-        self.metrics.intervention_rate.set(interventions)
+        rates = self.envs.rates(self.settings.stats_window)
+        self.metrics.success_rate.set(rates.success)
+        self.metrics.intervention_rate.set(rates.interventions)
 
     def _vlwa_weights(self, manifest: WeightManifest, blob: bytes) -> None:
         """The edge does not run the VLWA: a verified announcement only says which version now serves."""
@@ -176,7 +176,8 @@ class EdgeRuntime:
     def heartbeat(self) -> Heartbeat:
         assert self.loop is not None and self.forwarder is not None
         st = self.loop.state
-        rate, interventions, episodes = self.envs.rates(self.settings.stats_window)
+        # Over the episodes of the VLWA version now served only, so each version's rates are its own.
+        rates = self.envs.rates(self.settings.stats_window, model_version=st.trained_against)
         self.metrics.forward_pending.set(self.forwarder.pending)
         return Heartbeat(
             role=ROLE,
@@ -186,9 +187,10 @@ class EdgeRuntime:
             residual_versions={} if st.adapter_version is None else {self.settings.node_id: st.adapter_version},
             url=self.settings.url,
             stats={
-                "success_rate": rate,
-                "intervention_rate": interventions,
-                "episodes": float(episodes),
+                "success_rate": rates.success,
+                "intervention_rate": rates.interventions,
+                "autonomous_rate": rates.autonomous,
+                "episodes": float(rates.episodes),
                 "online_rows": float(len(self.loop.online)),
                 "prior_rows": float(len(self.loop.prior)),
                 "updates": float(self.loop.td3.updates),

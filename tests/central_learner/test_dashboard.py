@@ -74,8 +74,11 @@ def test_the_page_shows_nodes_and_the_current_version_and_follows_a_publish_live
     _beat(session, "inference", "inf-0", 2)
     expect(entry.locator('.bar[data-node="inference/inf-0"]')).to_contain_text(" s")
     expect(inf.locator("td.served")).to_have_text("v2")
-    _beat(session, "edge_actor", "edge-0", 2, success_rate=0.75, intervention_rate=0.0, episodes=4.0)
+    _beat(
+        session, "edge_actor", "edge-0", 2, success_rate=0.75, intervention_rate=0.0, autonomous_rate=0.5, episodes=4.0
+    )
     expect(entry.locator(".muted", has_text="waiting for")).to_have_count(0)
+    expect(page.locator('#rates [data-edge="edge-0"] td.autonomous').last).to_have_text("50%")
     assert page.evaluate("window.__same_page") is True  # never reloaded
     for p in presence:
         p.close()

@@ -134,9 +134,11 @@ def test_edge_rates_are_sampled_with_the_version_served(
     edge.beat(1, success_rate=0.4, intervention_rate=0.2, episodes=10.0)
     until(lambda: table.view().rates.get("edge-0"), what="first sample")
     edge.beat(1, success_rate=0.9)  # within the sample interval, same version: not a new sample
-    edge.beat(2, success_rate=0.5, intervention_rate=0.1, episodes=12.0)  # a version change is always sampled
+    edge.beat(2, success_rate=0.5, intervention_rate=0.1, autonomous_rate=0.45, episodes=12.0)  # always sampled
     samples = until(lambda: (r := table.view().rates["edge-0"]) and len(r) == 2 and r, what="version change")
-    assert [(s.vlwa_version, s.success_rate, s.intervention_rate) for s in samples] == [(1, 0.4, 0.2), (2, 0.5, 0.1)]
+    assert [(s.vlwa_version, s.success_rate, s.intervention_rate, s.autonomous_rate) for s in samples] == [
+        (1, 0.4, 0.2, 0.0), (2, 0.5, 0.1, 0.45),
+    ]  # fmt: skip
 
 
 def test_heartbeats_on_another_nodes_key_are_refused(

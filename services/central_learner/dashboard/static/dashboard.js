@@ -72,6 +72,7 @@ function sparkline(samples) {
       + `<text x="${x(s) + 5}" y="12" font-size="12" fill="#666">v${s.vlwa_version}</text>`);
   return `<svg class="spark" viewBox="0 0 1000 100" preserveAspectRatio="none">
     <polyline points="${line("success_rate")}" fill="none" stroke="#1b8a4b" stroke-width="2"/>
+    <polyline points="${line("autonomous_rate")}" fill="none" stroke="#2b6cb0" stroke-width="3"/>
     <polyline points="${line("intervention_rate")}" fill="none" stroke="#b7791f" stroke-width="2"/>${marks.join("")}</svg>`;
 }
 
@@ -81,9 +82,9 @@ function renderRates(state) {
     const byVersion = {};
     for (const s of samples) byVersion[s.vlwa_version ?? "–"] = s;
     const rows = Object.entries(byVersion).map(([v, s]) =>
-      `<tr><td>${v === "–" ? v : "v" + v}</td><td>${pct(s.success_rate)}</td><td>${pct(s.intervention_rate)}</td><td>${s.episodes}</td></tr>`);
+      `<tr><td>${v === "–" ? v : "v" + v}</td><td class="autonomous">${pct(s.autonomous_rate)}</td><td>${pct(s.success_rate)}</td><td>${pct(s.intervention_rate)}</td><td>${s.episodes}</td></tr>`);
     return `<div data-edge="${esc(edge)}"><strong>${esc(edge)}</strong>
-      <table><thead><tr><th>VLWA</th><th>success</th><th>interventions</th><th>episodes (window)</th></tr></thead>
+      <table><thead><tr><th>VLWA</th><th>autonomous success</th><th>success (with the operator)</th><th>interventions</th><th>episodes (window)</th></tr></thead>
       <tbody>${rows.join("")}</tbody></table>${sparkline(samples)}</div>`;
   }).join("") || `<div class="muted">no edge heartbeat with rates yet</div>`;
 }
