@@ -1,4 +1,4 @@
-"""The dashboard in headless Chromium (playwright driving /usr/bin/chromium) against a real central learner."""
+"""The dashboard in headless Chromium (playwright, `tests.browser`) against a real central learner."""
 
 from __future__ import annotations
 
@@ -9,31 +9,21 @@ from typing import Any
 
 import pytest
 import zenoh
-from playwright.sync_api import Page, expect, sync_playwright
+from playwright.sync_api import Page, expect
 
 from shared.wire import keys
 from shared.wire.schemas.heartbeat import Heartbeat
 from shared.wire.transport import Presence, publish
+from tests.browser import browser_page
 from tests.central_learner.conftest import wait_until
 
-CHROMIUM = Path("/usr/bin/chromium")
-
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Chromium at /usr/bin/chromium"),
-]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
 def page() -> Iterator[Page]:
-    with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=str(CHROMIUM), args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-        )
-        try:
-            yield browser.new_page()
-        finally:
-            browser.close()
+    with browser_page() as p:
+        yield p
 
 
 def _beat(session: zenoh.Session, role: str, node: str, version: int | None, **stats: float) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import socket
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,8 +24,8 @@ from deploy.topology import Ports
 from shared.runtime.processes import ServiceProcess
 from shared.sim import make_env
 from shared.wire.inference_client import InferenceClient
+from tests.browser import WHY, browser_page, find_chromium
 
-CHROMIUM = Path("/usr/bin/chromium")
 pytestmark = pytest.mark.slow
 
 # Fast settings for the test, through the same TANDEM_* variables a user would set: an outer-loop round
@@ -139,24 +140,18 @@ def test_make_up_runs_the_whole_loop(tmp_path: Path) -> None:
         assert httpx.get(f"{inference}/version").json()["model_version"] == 2
         _until(launcher, lambda: httpx.get(f"{edge}/status").json()["trained_against"] == 2, 120, "edge refreshed")
 
-        if CHROMIUM.exists():  # the dashboard, as a person sees it
-            from playwright.sync_api import expect, sync_playwright
-
-            with sync_playwright() as p:
-                browser = p.chromium.launch(
-                    executable_path=str(CHROMIUM),
-                    args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-                )
-                try:
-                    page = browser.new_page()
-                    page.goto(central)
-                    expect(page.locator("#current-version")).to_have_text("v2")
-                    expect(page.locator('#nodes tr[data-node="inference/inference-0"] td.served')).to_have_text("v2")
-                    expect(page.locator('#versions tr[data-version="2"]')).to_contain_text("published")
-                finally:
-                    browser.close()
-        else:
+        chromium = find_chromium()
+        if chromium is None:  # outside CI: a weaker check, said out loud
+            warnings.warn(f"dashboard checked as text only: the browser check {WHY}", stacklevel=1)
             assert "current-version" in httpx.get(central).text
+        else:
+            from playwright.sync_api import expect
+
+            with browser_page(chromium) as page:  # the dashboard, as a person sees it
+                page.goto(central)
+                expect(page.locator("#current-version")).to_have_text("v2")
+                expect(page.locator('#nodes tr[data-node="inference/inference-0"] td.served')).to_have_text("v2")
+                expect(page.locator('#versions tr[data-version="2"]')).to_contain_text("published")
     finally:
         launcher.interrupt(timeout_s=60)  # Ctrl-C
     log = launcher.log_path.read_text()
