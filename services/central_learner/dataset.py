@@ -71,23 +71,36 @@ class TrainingSet(BaseModel):
 
 
 def allocate(available: Mapping[str, int], ratios: Mapping[str, float], n: int) -> dict[str, int]:
-    """Split `n` draws over the sources in proportion to `ratios`, among the sources with data.
+    """Split `n` draws over the sources in proportion to `ratios`, among the sources with data, never
+    drawing more from a source than it has usable steps.
 
-    Largest-remainder rounding: the counts sum to `n` (0 when no weighted source has data), each is
-    within 1 of its exact share, and a source without data or without weight gets 0.
-    """
+    A source whose share exceeds its steps gives all of them (each once on average) and the rest of its
+    share goes to the others by their ratios (why: 2 autonomous steps drawn 2,500 times made a fine-tune
+    memorise them and fail everywhere, measured). The counts sum to min(n, the steps of the weighted
+    sources); a source without data or without weight gets 0; the others are within 1 of their share of
+    what the capped ones leave (largest-remainder rounding)."""
     if n < 0:
         raise ValueError(f"allocate: n must be >= 0, got {n}")
-    live = [s for s in available if available[s] > 0 and ratios.get(s, 0.0) > 0]
     counts = dict.fromkeys(available, 0)
-    total = sum(ratios[s] for s in live)
-    if not live or n == 0:
+    live = {s for s in available if available[s] > 0 and ratios.get(s, 0.0) > 0}
+    capped: set[str] = set()
+    while True:  # cap every source its share would exhaust; the others' shares grow, so repeat
+        free = live - capped
+        budget = n - sum(available[s] for s in capped)
+        total = sum(ratios[s] for s in free)
+        over = {s for s in free if budget * ratios[s] / total > available[s]} if free else set()
+        if not over:
+            break
+        capped |= over
+    for s in capped:
+        counts[s] = available[s]
+    if not free or budget <= 0:
         return counts
-    exact = {s: n * ratios[s] / total for s in live}
-    for s in live:
+    exact = {s: budget * ratios[s] / total for s in free}
+    for s in free:
         counts[s] = math.floor(exact[s])
-    left = n - sum(counts.values())
-    for s in sorted(live, key=lambda s: (counts[s] - exact[s], s))[:left]:
+    left = budget - sum(counts[s] for s in free)
+    for s in sorted(free, key=lambda s: (counts[s] - exact[s], s))[:left]:
         counts[s] += 1
     return counts
 

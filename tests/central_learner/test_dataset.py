@@ -28,16 +28,29 @@ ratios_st = st.fixed_dictionaries({s: st.sampled_from([0.0, 0.1, 0.2, 0.5, 1.0, 
 
 
 @given(available_st, ratios_st, st.integers(0, 5000))
-def test_allocate_sums_to_n_within_one_of_each_share(available: dict, ratios: dict, n: int) -> None:
+def test_allocate_never_overdraws_a_source_and_shares_the_rest_by_ratio(available: dict, ratios: dict, n: int) -> None:
     counts = allocate(available, ratios, n)
     live = [s for s in SOURCES if available[s] > 0 and ratios[s] > 0]
-    assert sum(counts.values()) == (n if live else 0)
-    total = sum(ratios[s] for s in live)
-    for s in SOURCES:
-        if s not in live:
-            assert counts[s] == 0
-        else:
-            assert abs(counts[s] - n * ratios[s] / total) < 1.0
+    assert sum(counts.values()) == min(n, sum(available[s] for s in live))
+    assert all(counts[s] == 0 for s in SOURCES if s not in live)
+    assert all(0 <= counts[s] <= available[s] for s in SOURCES)
+    free = [s for s in live if counts[s] < available[s]]  # not exhausted: shares by ratio of what is left
+    budget = n - sum(counts[s] for s in live if s not in free)
+    for s in free:
+        assert abs(counts[s] - budget * ratios[s] / sum(ratios[f] for f in free)) < 1.0
+
+
+@given(st.fixed_dictionaries({s: st.integers(5000, 10_000) for s in SOURCES}), ratios_st, st.integers(0, 5000))
+def test_allocate_is_proportional_when_every_source_has_enough(available: dict, ratios: dict, n: int) -> None:
+    counts = allocate(available, ratios, n)
+    live = [s for s in SOURCES if ratios[s] > 0]
+    for s in live:
+        assert abs(counts[s] - n * ratios[s] / sum(ratios[x] for x in live)) < 1.0
+
+
+def test_a_source_of_two_steps_gives_two_draws_and_the_others_take_its_share() -> None:
+    counts = allocate({"post_training": 9000, "rollouts": 2, "interventions": 5382}, dict.fromkeys(SOURCES, 1.0), 5000)
+    assert counts == {"post_training": 2499, "rollouts": 2, "interventions": 2499}
 
 
 @given(st.lists(st.tuples(st.integers(0, 50), st.integers(1, 20)), min_size=1, max_size=5), st.integers(1, 200))
@@ -88,16 +101,19 @@ def test_training_set_mixes_the_three_sources_by_ratio(tmp_path: Path, demos: li
     assert len(post) == 3 and all(e.source == "post_training" for e in post)
     dataset = AggregatedDataset(post, {"post_training": 0.5, "rollouts": 0.25, "interventions": 0.25})
     stored = [(r, store.path(r)) for r in store.records()]
-    ts = dataset.training_set(stored, 200, seed=0)
+    ts = dataset.training_set(stored, 60, seed=0)
     by_source = {s: sum(x.source == s for x in ts.samples) for s in SOURCES}
-    assert by_source == {"post_training": 100, "rollouts": 50, "interventions": 50}
+    assert by_source == {"post_training": 30, "rollouts": 15, "interventions": 15}
     assert all(8 <= x.step < 24 for x in ts.samples if x.source == "interventions")
     assert (ts.summary.episodes, ts.summary.successes, ts.summary.interventions) == (5, 1, 1)
-    assert ts.summary.dataset_hash and dataset.training_set(stored, 200, seed=0) == ts  # reproducible
+    assert ts.summary.dataset_hash and dataset.training_set(stored, 60, seed=0) == ts  # reproducible
+    # 16 intervention steps: a larger set draws each about once and gives the rest of their share away
+    capped = dataset.training_set(stored, 200, seed=0).samples
+    assert sum(x.source == "interventions" for x in capped) == 16 and len(capped) == 200
     # Without post-training data its share goes to the others.
-    alone = AggregatedDataset([], dataset.ratios).training_set(stored, 100, seed=0)
+    alone = AggregatedDataset([], dataset.ratios).training_set(stored, 30, seed=0)
     assert {s: sum(x.source == s for x in alone.samples) for s in SOURCES} == {
-        "post_training": 0, "rollouts": 50, "interventions": 50,
+        "post_training": 0, "rollouts": 15, "interventions": 15,
     }  # fmt: skip
 
 
