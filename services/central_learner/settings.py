@@ -73,6 +73,8 @@ class FinetuneConfig(BaseModel):
     lr: float = Field(1e-4, gt=0, description="AdamW learning rate")
     weight_decay: float = Field(0.0, ge=0)
     grad_clip: float = Field(1.0, gt=0, description="max global gradient norm")
+    warmup: int = Field(0, ge=0, description="linear warm-up steps of the learning rate (a fresh AdamW state)")
+    min_lr_ratio: float = Field(1.0, ge=0, le=1, description="after warm-up, cosine decay to lr * this (1: constant)")
     anchor: float = Field(
         0.0,
         ge=0,

@@ -31,6 +31,8 @@ from torch import Tensor, nn
 
 from services.central_learner.dataset import SampleRef
 from services.central_learner.settings import FinetuneConfig
+from services.central_learner.training.loop import lr_at
+from services.central_learner.training.recipe import OptimConfig
 from services.central_learner.training.samples import chunk_sample
 from shared.recording import Episode, read_episode
 from shared.vlwa import PolicyBatch, TrainSample, VLWAPolicy
@@ -122,12 +124,18 @@ def run_update(
         )
     params = policy.trainable_parameters()
     optimiser = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    schedule = OptimConfig(
+        steps=config.steps, batch_size=config.batch_size, lr=config.lr, warmup=config.warmup,
+        min_lr_ratio=config.min_lr_ratio,
+    )  # fmt: skip
     per_rank = max(1, config.batch_size // world_size)
     rng = np.random.default_rng(config.seed + 7919 * rank)
     generator = torch.Generator().manual_seed(config.seed + rank)
     losses = []
     policy.model.train()
-    for _ in range(config.steps):
+    for step in range(config.steps):
+        for group in optimiser.param_groups:
+            group["lr"] = lr_at(step, schedule)
         idx = torch.from_numpy(rng.integers(len(batch), size=per_rank))
         kept_batch = None
         if anchored is not None:
