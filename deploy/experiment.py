@@ -26,7 +26,7 @@ policy is then evaluated without the operator on the same held-out seeds (paired
 policy-noise seeds). Success rates with 95% Wilson intervals go to `--out`: ``rl_experiment.json``,
 ``rl_experiment.md`` (with the paper's real-robot numbers beside them) and ``rl_experiment.png``.
 
-    make experiment                                   # base: configs/fit_more.yaml, trained once into var/experiment
+    make experiment                         # base: configs/fit_more.yaml, trained once (var/experiment/fit_more)
     make experiment ARGS="--checkpoint DIR --post-training DIR --episodes 40 --eval-seeds 40"
     make experiment ARGS="--smoke"                    # one task, 2 episodes, 2 seeds: a plumbing check
 """
@@ -62,7 +62,7 @@ from shared.vlwa.config import PolicyConfig, from_dict
 from shared.wire.schemas.transition import EpisodeSummary
 
 DEFAULT_DATA = Path("var/experiment")
-"""where the base is trained once and cached (`deploy.bootstrap` layout), apart from `make up`'s var/"""
+"""where bases are trained once and cached, one `deploy.bootstrap` data root per profile, apart from `make up`'s"""
 GATE_SEED0 = 200_000
 """first seed of the outer loop's own evaluation (disjoint from the held-out evaluation's)"""
 
@@ -207,7 +207,7 @@ def start_stack(stack: RLStack, cfg: ExperimentConfig, task: str, strategy: Stra
     stack.start_central(
         initial_checkpoint=cfg.checkpoint, post_training_dir=cfg.post_training,
         outer_loop={"enabled": strategy.outer, "every_successes": 1_000_000, "every_minutes": None,
-                    "gate": "tasks", "min_trials": min(20, cfg.gate_seeds), "check_interval_s": 0.5},  # when asked
+                    "gate": "tasks", "check_interval_s": 0.5},  # rounds only when asked (round_at)
         finetune={"samples": cfg.finetune_samples, "steps": cfg.finetune_steps, "lr": cfg.finetune_lr,
                   "anchor": cfg.anchor, "merge": cfg.merge, "nproc": 1},
         evaluation={"task": task, "split": cfg.split, "seeds": [GATE_SEED0 + i for i in range(cfg.gate_seeds)],
@@ -286,10 +286,16 @@ def run_one(cfg: ExperimentConfig, task: str, strategy: Strategy, policy: Policy
 def parse_args(argv: list[str] | None = None) -> tuple[ExperimentConfig, argparse.Namespace]:
     d = ExperimentConfig(Path(), Path())
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="where the base is trained and cached")
+    p.add_argument(
+        "--data", type=Path, default=DEFAULT_DATA, help="where bases are trained and cached (<data>/<profile>)"
+    )
     p.add_argument("--profile", default="fit_more", choices=bootstrap.PROFILES, help="the base's training recipe")
-    p.add_argument("--checkpoint", type=Path, help="base VLWA (default <data>/checkpoints/starter, trained once)")
-    p.add_argument("--post-training", type=Path, help="post-training demos (default <data>/datasets/post_training)")
+    p.add_argument(
+        "--checkpoint", type=Path, help="base VLWA (default <data>/<profile>/checkpoints/starter, trained once)"
+    )
+    p.add_argument(
+        "--post-training", type=Path, help="post-training demos (default <data>/<profile>/datasets/post_training)"
+    )
     p.add_argument("--tasks", nargs="+", default=list(d.tasks), help="PnP tasks")
     p.add_argument("--split", default=d.split, help="the training and evaluation split of the tasks")
     p.add_argument("--guard-tasks", nargs="*", default=list(d.guard_tasks), help="the tasks gate's guards (seen)")
@@ -315,10 +321,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[ExperimentConfig, argpars
     p.add_argument("--out", type=Path, default=Path("docs/results"), help="where the table and figure go")
     p.add_argument("--smoke", action="store_true", help="first task only, 2 episodes, 2 seeds, a 3-step round")
     args = p.parse_args(argv)
-    checkpoint = args.checkpoint or args.data / "checkpoints" / "starter"
-    post_training = args.post_training or args.data / "datasets" / "post_training"
+    profile = "quick" if args.smoke else args.profile
+    root = args.data / profile  # a base per recipe: a smoke run's quick base never stands in for the real one
+    checkpoint = args.checkpoint or bootstrap.starter_dir(root)
+    post_training = args.post_training or bootstrap.post_training_dir(root)
     if args.checkpoint is None and not (checkpoint / "manifest.json").is_file():
-        bootstrap.run(args.data, "quick" if args.smoke else args.profile)
+        bootstrap.run(root, profile)
     cfg = ExperimentConfig(
         checkpoint=checkpoint.absolute(), post_training=post_training.absolute(), tasks=tuple(args.tasks),
         strategies=tuple(args.strategies), split=args.split, guard_tasks=tuple(args.guard_tasks),

@@ -39,9 +39,10 @@ from tqdm import tqdm
 
 from deploy.experiment import machine, task_demos
 from deploy.rl_stack import RLStack
-from services.central_learner.dataset import AggregatedDataset, post_training_from_dir
+from services.central_learner.dataset import SOURCES, AggregatedDataset, post_training_from_dir
 from services.central_learner.intake import EpisodeStore
 from services.central_learner.settings import FinetuneConfig
+from services.central_learner.training.recipe import set_dotted
 from services.central_learner.update import run_update
 from shared.evaluation.gate import judge, task_counts
 from shared.evaluation.outer import HarnessEvaluate
@@ -60,14 +61,10 @@ def parse_variant(text: str) -> tuple[str, FinetuneConfig, dict[str, float]]:
     """``NAME:key=value,...`` -> (name, its FinetuneConfig, its mixing ratios)."""
     name, _, body = text.partition(":")
     fields: dict[str, Any] = {}
-    ratios = {"post_training": 0.0, "rollouts": 1.0, "interventions": 1.0}
     for pair in filter(None, body.split(",")):
-        key, _, value = pair.partition("=")
-        if key == "ratios":
-            ratios = dict(zip(ratios, map(float, value.split("/")), strict=True))
-        else:
-            fields[key] = json.loads(value)
-    return name, FinetuneConfig(**fields), ratios
+        set_dotted(fields, pair)  # values read as YAML, as the recipes' --set
+    ratios = str(fields.pop("ratios", "0/1/1")).split("/")
+    return name, FinetuneConfig(**fields), dict(zip(SOURCES, map(float, ratios), strict=True))
 
 
 def collect(args: argparse.Namespace, out: Path) -> Path:

@@ -74,10 +74,6 @@ class CentralRuntime:
         self._stop = threading.Event()
         self._heartbeat_thread: threading.Thread | None = None
 
-    def _evaluate_target(self) -> str:
-        """The gate's target suite: the evaluation's task on its split."""
-        return suite_name(self.settings.evaluation.task, self.settings.evaluation.split)
-
     def start(self) -> None:
         s = self.settings
         torch.set_num_threads(s.torch_threads)
@@ -103,10 +99,11 @@ class CentralRuntime:
         self.scores = ScoreBook(self.redis)
         self.dataset = AggregatedDataset(self._post_training(), s.mixing.as_dict())
         self._count_dataset()
+        target = suite_name(s.evaluation.task, s.evaluation.split)  # the first suite of the default evaluation
         self.outer_loop = OuterLoop(
             self.publisher, self.episodes, self.dataset, self.scores, self.metrics, config=s.outer_loop,
             finetune=self._finetune, evaluate=self._evaluate, seeds=s.evaluation.seeds, work_dir=s.data_dir,
-            samples=s.finetune.samples, seed=s.finetune.seed, targets=(self._evaluate_target(),),
+            samples=s.finetune.samples, seed=s.finetune.seed, targets=(target,),
         ).start()  # fmt: skip
         self._presence = Presence(self.session, ROLE, s.node_id)
         self._heartbeat_thread = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)
