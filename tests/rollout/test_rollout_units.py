@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -255,3 +257,33 @@ def test_the_simulated_operator_holds_a_takeover_for_its_subtask_or_the_episode(
     else:
         assert info["success"]
     api.close()
+
+
+@pytest.mark.parametrize(
+    ("status", "outcome"), [(200, "released"), (409, "not_taken_over"), (404, "not_taken_over"), (503, "failed")]
+)
+def test_a_release_the_edge_cannot_hold_is_applied_here(status: int, outcome: str) -> None:
+    """A restarted edge answers 404 for an env it has not seen since (the env, held under the takeover, sends
+    it nothing until released): like 409, the edge holds no takeover, so the worker hands back itself."""
+
+    class Edge(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            self.rfile.read(int(self.headers["content-length"]))
+            self.send_response(status)
+            self.send_header("content-length", "2")
+            self.end_headers()
+            self.wfile.write(b"{}")
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Edge)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    api = EdgeOperatorAPI(f"http://127.0.0.1:{server.server_port}", "token", timeout_s=5)
+    try:
+        assert api.release("sim-0.0", "sim-operator") == outcome
+    finally:
+        api.close()
+        server.shutdown()
+        server.server_close()

@@ -5,6 +5,11 @@ liveliness token; what it cannot do is deliver a put made while no router is con
 silently). `Link.send` therefore queues messages while the session has no router and sends them, in
 order, once it has one again. Slots also hold their robots while the link is down (operator commands,
 an emergency stop among them, could not reach them), so very little queues up.
+
+Episode summaries need more than a router: a put with no subscriber is dropped too, so a summary sent
+while the edge restarts would never be forwarded, though its recording is on disk. `send(...,
+until_heard=True)` keeps such a message until a subscriber matches its key (Zenoh's matching status,
+seen through the router), whatever else flows meanwhile.
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ class Link:
         self._lock = threading.Lock()
         self._state_lock = threading.Lock()
         self._backlog: deque[tuple[str, BaseModel]] = deque(maxlen=max_backlog)
+        self._held: deque[tuple[str, BaseModel]] = deque(maxlen=max_backlog)
+        self._publishers: dict[str, zenoh.Publisher] = {}
         self._was_up = True
         self.down_since: float | None = None
         self.last_outage_s: float | None = None
@@ -55,14 +62,16 @@ class Link:
 
     @property
     def backlog(self) -> int:
-        return len(self._backlog)
+        return len(self._backlog) + len(self._held)
 
-    def send(self, key: str, msg: BaseModel) -> None:
-        """Publish `msg` on `key` now, or after the outage (the oldest messages go if the backlog is full)."""
+    def send(self, key: str, msg: BaseModel, *, until_heard: bool = False) -> None:
+        """Publish `msg` on `key` now, or after the outage (the oldest messages go if the backlog is full);
+        with `until_heard`, not before something subscribes to `key`."""
         with self._lock:
-            if len(self._backlog) == self._backlog.maxlen:
+            queue = self._held if until_heard else self._backlog
+            if len(queue) == queue.maxlen:
                 self.counts["dropped"] += 1
-            self._backlog.append((key, msg))
+            queue.append((key, msg))
             self._flush_locked()
 
     def flush(self) -> None:
@@ -75,3 +84,13 @@ class Link:
             publish(self.session, key, msg)
             self._backlog.popleft()
             self.counts["sent"] += 1
+        while self._held and self.up() and self._heard(self._held[0][0]):
+            key, msg = self._held.popleft()
+            publish(self.session, key, msg)
+            self.counts["sent"] += 1
+
+    def _heard(self, key: str) -> bool:
+        """Whether a subscriber matches `key` now."""
+        if key not in self._publishers:
+            self._publishers[key] = self.session.declare_publisher(key)
+        return bool(self._publishers[key].matching_status.matching)

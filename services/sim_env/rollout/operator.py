@@ -68,11 +68,12 @@ class EdgeOperatorAPI:
         return status is not None and status // 100 == 2
 
     def release(self, env_id: str, operator: str) -> ReleaseOutcome:
-        """released; not_taken_over (409: the edge holds no takeover of this env, e.g. it restarted); or failed."""
+        """released; not_taken_over (the edge holds no takeover of this env: 409, or 404 from an edge that
+        restarted and has not seen the env since, which it will not while the env waits for this); or failed."""
         status = self._post("/operator/release", Release(env_id=env_id, operator=operator))
         if status is not None and status // 100 == 2:
             return "released"
-        return "not_taken_over" if status == HTTPStatus.CONFLICT else "failed"
+        return "not_taken_over" if status in (HTTPStatus.CONFLICT, HTTPStatus.NOT_FOUND) else "failed"
 
     def close(self) -> None:
         self._http.close()

@@ -252,7 +252,7 @@ class EnvSlot:
             subtasks_done=tuple(bool(x) for x in info["subtasks_done"]),
         )  # fmt: skip
         run.recorder.close(summary, outcome)
-        self.link.send(keys.episodes(self.cfg.edge_id, self.env_id), summary)
+        self.link.send(keys.episodes(self.cfg.edge_id, self.env_id), summary, until_heard=True)
         self._count(episodes=1, successes=int(success), incomplete=int(not complete), interventions=run.interventions)
         log.info(
             "%s: episode %s %s after %d steps (score %.0f, %d interventions)", self.env_id, run.episode_id,

@@ -51,7 +51,7 @@ class RolloutWorker:
         presence = Presence(session, ROLE, self.cfg.node_id)
         for recovered in recover_leftovers(self.directory):
             env_id = recovered.summary.env_id
-            link.send(keys.episodes(self.cfg.edge_id, env_id), recovered.summary)
+            link.send(keys.episodes(self.cfg.edge_id, env_id), recovered.summary, until_heard=True)
             self.counts["recovered_incomplete"] += 1
         self.slots = [EnvSlot(i, self.cfg, link, self.stop, self.directory).start() for i in range(self.cfg.num_envs)]
         for slot in self.slots:
