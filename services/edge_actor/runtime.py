@@ -37,6 +37,7 @@ from shared.wire.inference_client import InferenceClient
 from shared.wire.schemas.heartbeat import Heartbeat
 from shared.wire.schemas.manifest import WeightManifest
 from shared.wire.schemas.transition import EpisodeSummary, Transition
+from shared.wire.settings import RedisSettings
 from shared.wire.transport import open_session
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,7 @@ class EdgeRuntime:
         self.ready = False
         self.session: zenoh.Session | None = None
         self.redis: redis.Redis | None = None
+        self._forward_redis: redis.Redis | None = None
         self.loop: InnerLoop | None = None
         self.operator: Operator | None = None
         self.forwarder: Forwarder | None = None
@@ -79,9 +81,11 @@ class EdgeRuntime:
         torch.set_num_threads(1)  # small networks: more threads only contend with the co-located services
         self.session = open_session(s.zenoh)
         self.redis = redis_client.connect(s.redis)
+        if s.forward_redis_url is not None:
+            self._forward_redis = redis_client.connect(RedisSettings(url=s.forward_redis_url))
         self.audit = audit = AuditLog(self.redis, s.node_id)
         self.forwarder = Forwarder(
-            self.redis, s.data_dir / "outbox", s.recordings_dir, mode=s.forward_mode,
+            self._forward_redis or self.redis, s.data_dir / "outbox", s.recordings_dir, mode=s.forward_mode,
             recording_wait_s=s.forward_recording_wait_s,
         ).start()  # fmt: skip
         self._labeler_client = InferenceClient(s.inference_url, timeout_s=30.0, retry_for_s=30.0)
@@ -134,8 +138,9 @@ class EdgeRuntime:
             self._labeler_client.close()
         if self.session is not None:
             self.session.close()
-        if self.redis is not None:
-            self.redis.close()
+        for client in (self.redis, self._forward_redis):
+            if client is not None:
+                client.close()
 
     # ----- callbacks (Zenoh threads: quick) ------------------------------------------------------
 

@@ -56,6 +56,12 @@ class EdgeSettings(BaseSettings):
     forward_mode: Literal["bytes", "path"] = Field(
         "bytes", description="forward MCAP files as bytes, or as paths on a volume shared with the central learner"
     )
+    forward_redis_url: str | None = Field(
+        None,
+        description="the central learner's Redis, where forwarded episodes go (default: TANDEM_REDIS_URL); a "
+        "site with a Redis of its own (audit log, adapter registry) sets it, so the site keeps working when the "
+        "link to the central one drops",
+    )
     forward_recording_wait_s: float = Field(
         120.0, gt=0, description="how long a forwarded episode waits for its recording before it is set aside"
     )

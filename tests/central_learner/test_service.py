@@ -292,6 +292,10 @@ def test_forwarded_episodes_are_consumed_exactly_once_across_a_sigkill(
     assert files == sorted(f"ep-{i}.mcap" for i in range(9))
     records = [json.loads(p.read_text()) for p in (again.data_dir / "episodes").glob("*.json")]
     assert sorted(r["index"] for r in records) == list(range(1, 10))  # each stored once
+    listed = again.anonymous.get("/api/episodes", params={"edge_id": records[0]["edge_id"]}).json()
+    assert sorted(e["episode_id"] for e in listed) == sorted(f"ep-{i}" for i in range(9))
+    assert [e["index"] for e in listed] == list(range(1, 10))  # oldest first
+    assert again.anonymous.get("/api/episodes", params={"edge_id": "no-such-edge"}).json() == []
 
     # The outer loop counted each episode towards exactly one round (an interrupted round counts none).
     def settled() -> dict | None:

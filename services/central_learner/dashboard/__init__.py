@@ -14,12 +14,13 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 
 from services.central_learner.dashboard.state import DashboardState, collect
+from services.central_learner.intake import StoredEpisode
 from services.central_learner.runtime import CentralRuntime
 
 STATIC = Path(__file__).parent / "static"
@@ -50,6 +51,18 @@ RuntimeDep = Annotated[CentralRuntime, Depends(_started)]
 @router.get("/api/state", summary="Everything the dashboard shows", responses={503: {"description": "starting"}})
 async def state(runtime: RuntimeDep) -> DashboardState:
     return await run_in_threadpool(collect, runtime)
+
+
+@router.get("/api/episodes", summary="Stored episodes, oldest first", responses={503: {"description": "starting"}})
+def episodes(
+    runtime: RuntimeDep,
+    edge_id: Annotated[str | None, Query(max_length=128, description="only this edge's episodes")] = None,
+    limit: Annotated[int, Query(ge=1, le=100_000, description="the newest this many")] = 1000,
+) -> list[StoredEpisode]:
+    """Each episode the intake stored, once (the store is keyed by episode id): what reached the learner."""
+    assert runtime.episodes is not None, "a started runtime has its episode store"
+    records = [r for r in runtime.episodes.records() if edge_id is None or r.edge_id == edge_id]
+    return records[-limit:]
 
 
 @router.get("/api/events", include_in_schema=False)
