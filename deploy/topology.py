@@ -51,6 +51,21 @@ class Network:
     data: Path
     """Root of datasets, checkpoints and service state (a volume in compose, `var/` locally)."""
     ports: Ports = field(default_factory=Ports)
+    site: str | None = None
+    """A site of a multi-site fleet: names its edge and inference node and keeps their state under `state`."""
+    state: Path | None = None
+    """Root of the site's own service state (default: `data`); datasets and checkpoints stay under `data`."""
+    sim_replicas: int = SIM_REPLICAS
+    forward_redis_url: str | None = None
+    """The central Redis the edge forwards episodes to, when `redis_url` is the site's own."""
+
+    @property
+    def edge_id(self) -> str:
+        return EDGE_ID if self.site is None else f"edge-{self.site}"
+
+    @property
+    def state_root(self) -> Path:
+        return self.data if self.state is None else self.state
 
     def url(self, service: str, port: int) -> str:
         return f"http://{self.host_of[service]}:{port}"
@@ -79,7 +94,7 @@ def _zenoh_env(net: Network) -> dict[str, str]:
 
 def services(net: Network) -> tuple[Service, ...]:
     """The Python services of a deployment, in start order."""
-    data = net.data
+    data, state = net.data, net.state_root
     zenoh = _zenoh_env(net)
     redis = {"TANDEM_REDIS_URL": net.redis_url}
     ports = net.ports
@@ -94,7 +109,7 @@ def services(net: Network) -> tuple[Service, ...]:
                 **redis,
                 "TANDEM_CENTRAL_HOST": net.bind,
                 "TANDEM_CENTRAL_PORT": str(ports.central),
-                "TANDEM_CENTRAL_DATA_DIR": str(data / "central"),
+                "TANDEM_CENTRAL_DATA_DIR": str(state / "central"),
                 "TANDEM_CENTRAL_INITIAL_CHECKPOINT": str(data / "checkpoints" / "starter"),
                 "TANDEM_CENTRAL_POST_TRAINING_DIR": str(data / "datasets" / "post_training"),
             },
@@ -107,6 +122,7 @@ def services(net: Network) -> tuple[Service, ...]:
             settings=InferenceSettings,
             env={
                 **zenoh,
+                **({} if net.site is None else {"TANDEM_INFERENCE_NODE_ID": f"inference-{net.site}"}),
                 "TANDEM_INFERENCE_HOST": net.bind,
                 "TANDEM_INFERENCE_PORT": str(ports.inference),
                 "TANDEM_INFERENCE_PUBLIC_URL": inference_url,
@@ -122,14 +138,15 @@ def services(net: Network) -> tuple[Service, ...]:
             env={
                 **zenoh,
                 **redis,
-                "TANDEM_EDGE_NODE_ID": EDGE_ID,
+                "TANDEM_EDGE_NODE_ID": net.edge_id,
                 "TANDEM_EDGE_HOST": net.bind,
                 "TANDEM_EDGE_PORT": str(ports.edge),
                 "TANDEM_EDGE_PUBLIC_URL": net.url("edge-actor", ports.edge),
                 "TANDEM_EDGE_INFERENCE_URL": inference_url,
-                "TANDEM_EDGE_DATA_DIR": str(data / "edge"),
+                "TANDEM_EDGE_DATA_DIR": str(state / "edge"),
                 "TANDEM_EDGE_DEMOS_DIR": str(data / "datasets" / "post_training"),
-                "TANDEM_EDGE_RECORDINGS_DIR": str(data / "sim"),
+                "TANDEM_EDGE_RECORDINGS_DIR": str(state / "sim"),
+                **({} if net.forward_redis_url is None else {"TANDEM_EDGE_FORWARD_REDIS_URL": net.forward_redis_url}),
             },
             port=ports.edge,
             health="/readyz",
@@ -141,9 +158,9 @@ def services(net: Network) -> tuple[Service, ...]:
             settings=SimSettings,
             env={
                 **zenoh,
-                "TANDEM_SIM_EDGE_ID": EDGE_ID,
+                "TANDEM_SIM_EDGE_ID": net.edge_id,
                 "TANDEM_SIM_INFERENCE_URL": inference_url,
-                "TANDEM_SIM_DATA_DIR": str(data / "sim"),
+                "TANDEM_SIM_DATA_DIR": str(state / "sim"),
                 "TANDEM_SIM_TASKS": '["cube_in_bin"]',
                 "TANDEM_SIM_SPLIT": "stg",
                 "TANDEM_SIM_NUM_ENVS": "2",
@@ -151,9 +168,9 @@ def services(net: Network) -> tuple[Service, ...]:
                 "TANDEM_SIM_OPERATOR_API_URL": net.url("edge-actor", ports.edge),
             },
             depends_on=("edge-actor",),
-            replicas=SIM_REPLICAS,
+            replicas=net.sim_replicas,
             # Seeds derive from the node id; compose replicas default to sim-<hostname>.
-            replica_env=tuple({"TANDEM_SIM_NODE_ID": f"sim-{i}"} for i in range(SIM_REPLICAS)),
+            replica_env=tuple({"TANDEM_SIM_NODE_ID": f"sim-{i}"} for i in range(net.sim_replicas)),
         ),
     )
 

@@ -9,7 +9,6 @@ it, and Ctrl-C (SIGINT) stops everything.
 
 from __future__ import annotations
 
-import json
 import socket
 import warnings
 from collections.abc import Callable
@@ -25,21 +24,9 @@ from shared.runtime.processes import ServiceProcess
 from shared.sim import make_env
 from shared.wire.inference_client import InferenceClient
 from tests.browser import WHY, browser_page, find_chromium
+from tests.deploy.fast_loop import FAST_ENV
 
 pytestmark = pytest.mark.slow
-
-# Fast settings for the test, through the same TANDEM_* variables a user would set: an outer-loop round
-# only when asked (and published whatever it scores), a short fine-tune, one short evaluation trial, an
-# edge that publishes its residual after few updates.
-FAST_ENV = {
-    "TANDEM_CENTRAL_OUTER_LOOP": json.dumps(
-        {"every_successes": 100_000, "every_minutes": None, "margin": 1.0, "check_interval_s": 0.5}
-    ),
-    "TANDEM_CENTRAL_FINETUNE": json.dumps({"samples": 32, "steps": 4, "batch_size": 8}),
-    "TANDEM_CENTRAL_EVALUATION": json.dumps({"seeds": [100_000], "max_steps": 40}),
-    "TANDEM_EDGE_PUBLISH_EVERY": "20",
-    "TANDEM_EDGE_TD3": json.dumps({"warmup_updates": 50}),
-}
 
 
 def _free(port: int) -> bool:
