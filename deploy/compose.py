@@ -176,8 +176,8 @@ def sites() -> dict[str, Any]:
     has its own network with its router, Redis (audit log, adapter registry), inference, edge actor and sim
     worker; only its router (meshed to the central one) and its edge actor (which forwards episodes to the
     central Redis) also join `wan`, so `docker network disconnect <project>_wan` of those two cuts the site
-    off. Datasets and the starter
-    come from the bootstrap volume (read-only at the sites); each site keeps its state on its own volume.
+    off. Datasets and the starter come from the bootstrap volume (read-only at the sites); each site keeps
+    its state on its own volumes.
     """
     zenoh = COMPOSE_NETWORK.ports.zenoh
     central_net = dataclasses.replace(COMPOSE_NETWORK, state=Path("/state"))

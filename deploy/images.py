@@ -23,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from deploy.compose import BASE_IMAGE, LOCAL_OVERRIDE, ROOT, TORCH_WHEEL_DIR
+from deploy.compose import BASE_IMAGE, COMPOSE_FILE, LOCAL_OVERRIDE, ROOT, TORCH_WHEEL_DIR
 
 BUILD_INPUTS = ROOT / "deploy" / "build-inputs"
 CA_BUNDLE = Path("/etc/ssl/certs/ca-certificates.crt")
@@ -72,7 +72,7 @@ def build(rebuild_base: bool = False) -> None:
         make_base()
     stage_build_inputs()
     subprocess.run(
-        ["docker-compose", "-f", str(ROOT / "compose.yaml"), "-f", str(LOCAL_OVERRIDE), "build"], check=True, cwd=ROOT
+        ["docker-compose", "-f", str(COMPOSE_FILE), "-f", str(LOCAL_OVERRIDE), "build"], check=True, cwd=ROOT
     )
 
 

@@ -10,10 +10,14 @@ from shared.runtime.processes import ServiceProcess
 
 
 def wait_until(
-    cond: Callable[[], Any], timeout_s: float = 30.0, what: str = "condition", *procs: ServiceProcess
+    cond: Callable[[], Any],
+    timeout_s: float = 30.0,
+    what: str = "condition",
+    *procs: ServiceProcess,
+    interval_s: float = 0.02,
 ) -> Any:
-    """Poll `cond` every 20 ms until it returns something truthy, and return that; fail naming `what` (with
-    the log tails of `procs`) when time runs out or one of `procs` exits first."""
+    """Poll `cond` every `interval_s` until it returns something truthy, and return that; fail naming `what`
+    (with the log tails of `procs`) when time runs out or one of `procs` exits first."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = cond()
@@ -25,4 +29,4 @@ def wait_until(
         if time.monotonic() > deadline:
             tails = "".join(f"\n--- {p.module}:\n{p.log_tail(25)}" for p in procs)
             raise AssertionError(f"{what} not met after {timeout_s}s{tails}")
-        time.sleep(0.02)
+        time.sleep(interval_s)

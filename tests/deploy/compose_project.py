@@ -10,7 +10,6 @@ import json
 import os
 import shutil
 import subprocess
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +17,8 @@ from typing import Any
 
 import httpx
 import pytest
+
+from shared.runtime.waiting import wait_until
 
 WHY = "needs a running Docker engine and docker-compose (apt-get install docker.io docker-compose; dockerd)"
 
@@ -33,19 +34,17 @@ def require_docker() -> None:
         pytest.skip(WHY)
 
 
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, interval_s: float = 0.5) -> Any:
-    """Poll `cond` until it returns something truthy (HTTP errors count as not yet); return that value."""
-    deadline = time.monotonic() + timeout_s
-    last: object = None
-    while time.monotonic() < deadline:
+def wait_for(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
+    """`wait_until` every 0.5 s (each poll is an HTTP call or a `docker inspect`), counting an HTTP error or a
+    not-yet-complete answer as not yet."""
+
+    def tolerant() -> Any:
         try:
-            value = cond()
-        except (httpx.HTTPError, LookupError, TypeError, ValueError) as exc:
-            value, last = None, exc
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise TimeoutError(f"timed out after {timeout_s:.0f} s waiting for {what} (last error: {last})")
+            return cond()
+        except (httpx.HTTPError, LookupError, TypeError, ValueError):
+            return None
+
+    return wait_until(tolerant, timeout_s, what, interval_s=0.5)
 
 
 @dataclass

@@ -203,10 +203,8 @@ def test_the_compose_stack_serves_learns_recovers_and_keeps_its_state(stack: Sta
     assert project.containers(all_states=True) == [], "down left containers"
 
 
-def _wait_version(url: str, version: int, timeout_s: float) -> float:
-    t0 = time.monotonic()
+def _wait_version(url: str, version: int, timeout_s: float) -> None:
     wait_for(lambda: httpx.get(f"{url}/version", timeout=5).json()["model_version"] == version, timeout_s, url)
-    return time.monotonic() - t0
 
 
 def test_two_sites_ride_out_a_partition_and_resync(stack: Stack) -> None:
@@ -224,45 +222,50 @@ def test_two_sites_ride_out_a_partition_and_resync(stack: Stack) -> None:
             assert _act(inference[site]).model_version == start
             wait_for(lambda s=site: _stored(f"edge-{s}"), 300, f"an episode of site {site} stored")
 
-        # Cut site a off: its router and its edge leave the wide-area network.
-        cut = [project.container(f"zenoh-{SITES[0]}"), project.container(f"edge-actor-{SITES[0]}")]
+        # Cut site a off: its router and its edge leave the wide-area network. Episodes queued before the cut
+        # may still be on their way; those queued after it cannot leave the site until it is back.
         site, other = SITES
-        before_cut = set(_queued(edge[site]))
+        cut = [project.container(f"zenoh-{site}"), project.container(f"edge-actor-{site}")]
         for name in cut:
             project.disconnect("wan", name)
+        before = _queued(edge[site])
         try:
             # A new version while it is cut off reaches the other site only.
             new = _round(stack)
             _wait_version(inference[other], new, 120)
             # The site keeps serving on its version and keeps collecting episodes it cannot forward.
             assert _act(inference[site]).model_version == start
-            during = wait_for(
-                lambda: (q := _queued(edge[site]) - before_cut) and not q & set(_stored(f"edge-{site}")) and q,
-                300,
-                f"site {site} collecting episodes while cut off",
-            )
+            during = wait_for(lambda: _queued(edge[site]) - before, 300, f"site {site} collecting while cut off")
+            assert not during & set(_stored(f"edge-{site}")), "an episode left the site while it was cut off"
             assert httpx.get(f"{edge[site]}/status").json()["forward_pending"] > 0
             assert httpx.get(f"{inference[site]}/version").json()["model_version"] == start
         finally:
             t_back = time.monotonic()
             for name in cut:
                 project.connect("wan", name, aliases=[name.split("_")[1]])
-        # Back on the mesh: its episodes reach the learner exactly once, and it catches up to the new version.
-        synced = _wait_version(inference[site], new, 180)
-        wait_for(lambda: set(during) <= set(_stored(f"edge-{site}")), 180, f"site {site}'s episodes stored")
-        drained = time.monotonic() - t_back
+
+        # Back on the mesh: it catches up to the new version and its episodes reach the learner exactly once;
+        # both polled in one loop, so each time is its own.
+        done: dict[str, float] = {}
+
+        def recovered() -> bool:
+            if "version" not in done and httpx.get(f"{inference[site]}/version").json()["model_version"] == new:
+                done["version"] = time.monotonic() - t_back
+            if "episodes" not in done and during <= set(_stored(f"edge-{site}")):
+                done["episodes"] = time.monotonic() - t_back
+            return len(done) == 2
+
+        wait_for(recovered, 180, f"site {site} on v{new} with its episodes stored")
         wait_for(lambda: httpx.get(f"{edge[site]}/status").json()["forward_pending"] == 0, 120, "outbox drained")
-        queued = _queued(edge[site])
-        stored = _stored(f"edge-{site}")
-        assert len(stored) == len(set(stored)), "an episode stored twice"
-        lost = queued - set(stored)
-        wait_for(lambda: not (queued - set(_stored(f"edge-{site}"))), 120, f"no episode of {site} lost: {lost}")
-        duplicates = _intake_duplicates()
+        queued, stored = _queued(edge[site]), _stored(f"edge-{site}")
+        lost, twice = queued - set(stored), len(stored) - len(set(stored))
         print(
             f"partition: {len(during)} episodes queued at site {site} while cut off; after the link returned, "
-            f"inference on v{new} in {synced:.1f} s, its episodes stored in {drained:.1f} s; "
-            f"lost 0, stored twice 0 (redelivered entries acknowledged again: {duplicates:.0f})"
+            f"inference on v{new} in {done['version']:.1f} s, those episodes stored in {done['episodes']:.1f} s; "
+            f"of {len(queued)} queued by the edge: lost {len(lost)}, stored twice {twice} "
+            f"(redelivered entries acknowledged again: {_intake_duplicates():.0f})"
         )
+        assert not lost and twice == 0
     except Exception:
         print(project.logs())
         raise
