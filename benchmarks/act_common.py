@@ -28,7 +28,7 @@ from shared.runtime.redis_server import RedisServer
 from shared.vlwa import VLWAPolicy
 from shared.weights.artifacts import bundle
 from shared.wire.inference_client import AsyncInferenceClient, build_request
-from shared.wire.schemas.act import ActRequest
+from shared.wire.schemas.act import ActRequestBase
 
 KEY = "benchmark-manifest-key"
 ADMIN_TOKEN = "benchmark-admin-token"
@@ -39,7 +39,7 @@ def load_average() -> str:
     return f"load average {one:.2f} {five:.2f} {fifteen:.2f} on {os.cpu_count()} cores"
 
 
-def act_request(embodiment: str = "arm7", seed: int = 0) -> ActRequest:
+def act_request(embodiment: str = "arm7", seed: int = 0) -> ActRequestBase:
     """A typical rollout request: 64x64 raw views of the embodiment, a plausible state."""
     rng = np.random.default_rng(seed)
     emb = get_embodiment(embodiment)
@@ -183,7 +183,7 @@ class Load:
 
 async def closed_loop(
     url: str,
-    request: ActRequest,
+    request: ActRequestBase,
     clients: int,
     seconds: float,
     *,

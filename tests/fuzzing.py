@@ -29,11 +29,15 @@ def status_code_conformance_of_parsed_requests(
 
 
 def call_and_validate(
-    case: schemathesis.Case, *, headers: dict[str, Any] | None = None, excluded: Sequence[Any] = ()
+    case: schemathesis.Case,
+    *,
+    headers: dict[str, Any] | None = None,
+    excluded: Sequence[Any] = (),
+    additional: Sequence[Any] = (),
 ) -> Response:
     """`case.call_and_validate` with `status_code_conformance_of_parsed_requests` in place of the built-in."""
     return case.call_and_validate(
         headers=headers,
         excluded_checks=[*excluded, status_code_conformance],
-        additional_checks=[status_code_conformance_of_parsed_requests],
+        additional_checks=[status_code_conformance_of_parsed_requests, *additional],
     )

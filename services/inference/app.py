@@ -15,8 +15,7 @@ from services.inference.api import router
 from services.inference.errors import ActError, ErrorBody, handle_act_error
 from services.inference.runtime import Runtime
 from services.inference.settings import InferenceSettings
-from shared.core.embodiments import EMBODIMENTS
-from shared.wire.schemas.act import ActRequest, ActResponse
+from shared.wire.schemas.act import ACT_REQUEST, ActResponse
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +61,16 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     if app.openapi_schema is None:
         doc = get_openapi(title=app.title, version=app.version, summary=app.summary, routes=app.routes)
         components = doc.setdefault("components", {}).setdefault("schemas", {})
-        for model, mode in ((ActRequest, "validation"), (ActResponse, "serialization"), (ErrorBody, "serialization")):
-            schema = model.model_json_schema(ref_template="#/components/schemas/{model}", mode=mode)  # type: ignore[arg-type]
+        ref = "#/components/schemas/{model}"
+        schemas = {
+            "ActRequest": ACT_REQUEST.json_schema(ref_template=ref, mode="validation"),
+            **{
+                model.__name__: model.model_json_schema(ref_template=ref, mode="serialization")
+                for model in (ActResponse, ErrorBody)
+            },
+        }
+        for name, schema in schemas.items():
             components.update(schema.pop("$defs", {}))
-            components[model.__name__] = schema
-        # The validator accepts exactly the registered embodiments; say so, so generated clients (and fuzzers) know.
-        components["ActRequest"]["properties"]["embodiment"]["enum"] = sorted(EMBODIMENTS)
+            components[name] = schema
         app.openapi_schema = doc
     return app.openapi_schema

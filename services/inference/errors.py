@@ -7,7 +7,8 @@ from typing import Any
 
 from fastapi import Request
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
+from pydantic_core import ErrorDetails
 
 
 class ErrorBody(BaseModel):
@@ -47,11 +48,11 @@ def field_path(loc: Sequence[int | str | bytes]) -> str:
     return ".".join(str(part) for part in loc) or "body"
 
 
-def validation_error(exc: ValidationError) -> ActError:
-    """A pydantic error -> 422 whose message names every offending field."""
+def validation_error(details: Sequence[ErrorDetails]) -> ActError:
+    """pydantic's errors (located as in the body) -> 422 whose message names every offending field."""
     errors = [
         {"field": field_path(e["loc"]), "message": e["msg"].removeprefix("Value error, "), "type": e["type"]}
-        for e in exc.errors(include_url=False, include_context=False, include_input=False)
+        for e in details
     ]
     summary = "; ".join(f"{e['field']}: {e['message']}" for e in errors[:5])
     more = f" (and {len(errors) - 5} more)" if len(errors) > 5 else ""

@@ -17,15 +17,15 @@ from services.inference.frames import rigid_transform_error
 from services.inference.serving import Adapter, Job, Served, adapter_mismatch
 from shared.vlwa import PolicyRequest
 from shared.wire.images import ImageDecodeError, decode_image
-from shared.wire.schemas.act import ActRequest
+from shared.wire.schemas.act import ActRequestBase
 
 
-def needs_decoding(request: ActRequest) -> bool:
+def needs_decoding(request: ActRequestBase) -> bool:
     """True when an image is compressed (worth a thread); raw pixels are a copy."""
     return any(img.format != "raw" for img in request.images.values())
 
 
-def decode_views(request: ActRequest, size: int, max_pixels: int) -> dict[str, NDArray[np.uint8]]:
+def decode_views(request: ActRequestBase, size: int, max_pixels: int) -> dict[str, NDArray[np.uint8]]:
     views = {}
     for name, payload in request.images.items():
         try:
@@ -36,7 +36,7 @@ def decode_views(request: ActRequest, size: int, max_pixels: int) -> dict[str, N
 
 
 def make_job(
-    request: ActRequest, views: dict[str, NDArray[np.uint8]], served: Served, adapters: Mapping[str, Adapter]
+    request: ActRequestBase, views: dict[str, NDArray[np.uint8]], served: Served, adapters: Mapping[str, Adapter]
 ) -> Job:
     camera_world = None
     if request.camera_world is not None:
@@ -69,7 +69,7 @@ def make_job(
     )
 
 
-def rtc_prefix(request: ActRequest, served: Served) -> tuple[NDArray[np.float64], int]:
+def rtc_prefix(request: ActRequestBase, served: Served) -> tuple[NDArray[np.float64], int]:
     """The real-time-chunking prefix as the policy takes it; 4xx when it cannot belong to the served chunk."""
     rtc = request.rtc
     assert rtc is not None

@@ -2,7 +2,7 @@
 
 The body size is checked twice before anything is parsed: the declared Content-Length, then the bytes
 actually streamed (a client may lie or send chunked). Both encodings validate against the same
-`ActRequest` model, so a field error reads the same whichever encoding carried it.
+`ActRequest` union, so a field error reads the same whichever encoding carried it.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from services.inference.errors import ActError, validation_error
 from shared.wire import codec
 from shared.wire.inference_client import MSGPACK
-from shared.wire.schemas.act import ActRequest, ActResponse
+from shared.wire.schemas.act import ACT_REQUEST, ActRequestBase, ActResponse, request_errors
 
 Encoding = Literal["json", "msgpack"]
 JSON = "application/json"
@@ -67,13 +67,13 @@ def response_encoding(accept: str | None, requested: Encoding) -> Encoding:
     return requested if best is None else best[1]
 
 
-def parse_act_request(body: bytes, encoding: Encoding) -> ActRequest:
+def parse_act_request(body: bytes, encoding: Encoding) -> ActRequestBase:
     """Bytes -> a validated `ActRequest`; malformed bodies -> 400, field errors -> 422 naming the fields."""
     if not body:
         raise ActError(400, "malformed_body", "empty body; expected an ActRequest object", field="body")
     try:
         if encoding == "json":
-            return ActRequest.model_validate_json(body)
+            return ACT_REQUEST.validate_json(body)
         obj: Any = codec.unpackb(body)
     except codec.DecodeError as exc:
         raise ActError(400, "malformed_body", f"body is not valid msgpack: {exc}", field="body") from None
@@ -81,13 +81,13 @@ def parse_act_request(body: bytes, encoding: Encoding) -> ActRequest:
         if any(e["type"] == "json_invalid" for e in exc.errors()):
             message = f"body is not valid JSON: {exc.errors()[0]['msg']}"
             raise ActError(400, "malformed_body", message, field="body") from None
-        raise validation_error(exc) from None
+        raise validation_error(request_errors(exc)) from None
     if not isinstance(obj, dict):
         raise ActError(422, "invalid_request", f"body must be an object, got {type(obj).__name__}", field="body")
     try:
-        return ActRequest.model_validate(obj)
+        return ACT_REQUEST.validate_python(obj)
     except ValidationError as exc:
-        raise validation_error(exc) from None
+        raise validation_error(request_errors(exc)) from None
 
 
 def encode_response(response: ActResponse, encoding: Encoding, headers: dict[str, str]) -> Response:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from shared.wire import codec
 from shared.wire.images import encode_image
-from shared.wire.schemas.act import ActRequest, ActResponse
+from shared.wire.schemas.act import ActRequestBase, ActResponse, act_request
 
 MSGPACK = "application/msgpack"
 _RETRYABLE_STATUS = {502, 503, 504}
@@ -42,9 +42,9 @@ def build_request(
     image_format: str = "raw",
     camera_world: NDArray | None = None,
     **fields: Any,
-) -> ActRequest:
+) -> ActRequestBase:
     """An `ActRequest` from numpy observations (views that are None are left out)."""
-    return ActRequest(
+    return act_request(
         embodiment=embodiment,
         instruction=instruction,
         state=[float(x) for x in np.asarray(state, dtype=np.float64).ravel()],
@@ -54,7 +54,7 @@ def build_request(
     )
 
 
-def _body(request: ActRequest, encoding: str) -> tuple[bytes, dict[str, str]]:
+def _body(request: ActRequestBase, encoding: str) -> tuple[bytes, dict[str, str]]:
     if encoding == "msgpack":
         return codec.packb(request.model_dump(mode="python", exclude_none=True)), {
             "content-type": MSGPACK,
@@ -94,7 +94,7 @@ class InferenceClient:
         self.image_format = image_format
         self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s)
 
-    def act_request(self, request: ActRequest) -> ActResponse:
+    def act_request(self, request: ActRequestBase) -> ActResponse:
         body, headers = _body(request, self.encoding)
         deadline = time.monotonic() + self.retry_for_s
         delay = 0.05
@@ -152,7 +152,7 @@ class AsyncInferenceClient:
             self._http = aiohttp.ClientSession(self.base_url, connector=connector, timeout=self._timeout)
         return self._http
 
-    async def act_request(self, request: ActRequest, *, retry_for_s: float = 0.0) -> ActResponse:
+    async def act_request(self, request: ActRequestBase, *, retry_for_s: float = 0.0) -> ActResponse:
         body, headers = _body(request, self.encoding)
         deadline = time.monotonic() + retry_for_s
         while True:

@@ -2,14 +2,16 @@ import base64
 import io
 from datetime import UTC, datetime
 
+import jsonschema_rs
 import numpy as np
 import pytest
 from PIL import Image
 from pydantic import TypeAdapter, ValidationError
 
+from shared.core.embodiments import EMBODIMENTS
 from shared.wire import codec
 from shared.wire.schemas import (
-    ActRequest,
+    ACT_REQUEST,
     EpisodeSummary,
     Heartbeat,
     ImageData,
@@ -20,6 +22,7 @@ from shared.wire.schemas import (
     WeightAnnouncement,
     WeightManifest,
 )
+from shared.wire.schemas.act import request_errors
 from shared.wire.signing import SignatureError, sha256_bytes, sign, verify
 
 
@@ -44,11 +47,11 @@ def _act_json(**overrides: object) -> dict:
 
 
 def test_act_request_json_and_msgpack_agree() -> None:
-    req = ActRequest.model_validate(_act_json())
+    req = ACT_REQUEST.validate_python(_act_json())
     assert req.images["head"].data[:4] == b"\x89PNG"
-    again = ActRequest.model_validate(codec.unpackb(codec.packb(req.model_dump(mode="python"))))
+    again = ACT_REQUEST.validate_python(codec.unpackb(codec.packb(req.model_dump(mode="python"))))
     assert again == req
-    assert ActRequest.model_validate_json(req.model_dump_json()) == req
+    assert ACT_REQUEST.validate_json(req.model_dump_json()) == req
 
 
 @pytest.mark.parametrize(
@@ -66,8 +69,8 @@ def test_act_request_json_and_msgpack_agree() -> None:
 )
 def test_act_request_errors_name_the_field(override: dict, field: str) -> None:
     with pytest.raises(ValidationError) as err:
-        ActRequest.model_validate(_act_json(**override))
-    assert field in {str(e["loc"][0]) for e in err.value.errors()}
+        ACT_REQUEST.validate_python(_act_json(**override))
+    assert field in {str(e["loc"][0]) for e in request_errors(err.value)}
 
 
 def test_raw_image_needs_matching_shape() -> None:
@@ -159,3 +162,47 @@ def test_heartbeat_and_episode_summary_round_trip() -> None:
         recording="ep-1.mcap", model_version=1, started_at=now, ended_at=now,
     )  # fmt: skip
     assert codec.decode(codec.encode(ep), EpisodeSummary) == ep
+
+
+@pytest.fixture(scope="module")
+def act_document() -> jsonschema_rs.Validator:
+    return jsonschema_rs.validator_for(ACT_REQUEST.json_schema())
+
+
+@pytest.mark.parametrize("name", sorted(EMBODIMENTS))
+def test_the_document_states_each_embodiments_lengths_and_views(
+    act_document: jsonschema_rs.Validator, name: str
+) -> None:
+    emb = EMBODIMENTS[name]
+    image = {"format": "png", "data": base64.b64encode(_png()).decode()}
+    good = {"embodiment": name, "instruction": "go", "state": [0.0] * emb.native_dim}
+    good["images"] = {view: image for view in emb.views}
+    rtc = {"actions": [[0.0] * emb.native_dim] * 3, "delay": 1, "model_version": 0}
+    assert act_document.is_valid(good | {"rtc": rtc})
+    ACT_REQUEST.validate_python(good | {"rtc": rtc})  # the validator agrees
+    short_row = {**rtc, "actions": [[0.0] * (emb.native_dim - 1)] * 3}
+    one_view_short = {view: image for view in emb.views[1:]}
+    for bad in ({"state": [0.0] * (emb.native_dim + 1)}, {"images": one_view_short}, {"rtc": short_row}):
+        assert not act_document.is_valid(good | bad), bad
+        with pytest.raises(ValidationError):
+            ACT_REQUEST.validate_python(good | bad)
+
+
+def test_the_document_refuses_what_the_service_refuses(act_document: jsonschema_rs.Validator) -> None:
+    # schemathesis once found this body valid by the document and refused by the service (ST202)
+    assert not act_document.is_valid({"embodiment": "arm7", "images": {}, "state": [], "instruction": "go"})
+    assert not act_document.is_valid(_act_json(embodiment="octopus"))
+    assert not act_document.is_valid(_act_json(images={**_act_json()["images"], "tail": _act_json()["images"]["head"]}))
+    assert act_document.is_valid(_act_json())
+
+
+def test_errors_are_located_as_in_the_body() -> None:
+    with pytest.raises(ValidationError) as err:
+        ACT_REQUEST.validate_python(_act_json(state=[0.0] * 3))
+    assert [e["loc"] for e in err.value.errors()] == [("arm7", "state")]  # pydantic's: the member's tag first
+    assert [e["loc"] for e in request_errors(err.value)] == [("state",)]
+    for body in (_act_json(embodiment="octopus"), {"instruction": "go"}):
+        with pytest.raises(ValidationError) as err:
+            ACT_REQUEST.validate_python(body)
+        (error,) = request_errors(err.value)
+        assert error["loc"] == ("embodiment",) and "arm7" in error["msg"]

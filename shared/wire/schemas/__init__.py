@@ -1,6 +1,6 @@
 """Wire schemas: one pydantic model per message, used on HTTP, Zenoh and Redis alike."""
 
-from shared.wire.schemas.act import ActRequest, ActResponse, ImageData, Timing
+from shared.wire.schemas.act import ACT_REQUEST, ActRequest, ActRequestBase, ActResponse, ImageData, Timing, act_request
 from shared.wire.schemas.arrays import NDArray
 from shared.wire.schemas.heartbeat import Heartbeat
 from shared.wire.schemas.manifest import DataSummary, WeightAnnouncement, WeightManifest
@@ -17,7 +17,9 @@ from shared.wire.schemas.operator import (
 from shared.wire.schemas.transition import EpisodeSummary, ObsRef, Transition
 
 __all__ = [
+    "ACT_REQUEST",
     "ActRequest",
+    "ActRequestBase",
     "ActResponse",
     "Correction",
     "DataSummary",
@@ -37,4 +39,5 @@ __all__ = [
     "Transition",
     "WeightAnnouncement",
     "WeightManifest",
+    "act_request",
 ]

@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    create_model,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import ErrorDetails
 
-from shared.core.embodiments import EMBODIMENTS
+from shared.core.embodiments import EMBODIMENTS, Embodiment
 from shared.core.views import VIEW_ORDER
 from shared.wire.schemas.common import Id
 from shared.wire.schemas.wire_bytes import WireBytes
@@ -53,7 +65,10 @@ class ImageData(BaseModel):
 
 
 class RTCPrefix(BaseModel):
-    """Real-time chunking: the new chunk is inpainted onto what the previous one still has to run."""
+    """Real-time chunking: the new chunk is inpainted onto what the previous one still has to run.
+
+    Each embodiment's request carries its own subclass (`rtc` of `ActRequest`), whose rows have that
+    embodiment's width in the schema too."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -78,8 +93,9 @@ class RTCPrefix(BaseModel):
         return self
 
 
-class ActRequest(BaseModel):
-    """Everything the policy needs for one action chunk, plus ids for tracing."""
+class ActRequestBase(BaseModel):
+    """Everything the policy needs for one action chunk, plus ids for tracing: the fields every embodiment's
+    request shares. A validated request is one of `ActRequest`'s members, each a subclass of this one."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -106,13 +122,8 @@ class ActRequest(BaseModel):
         None, description="real-time chunking: the previous chunk's unexecuted rest (the answer begins with its delay)"
     )
 
-    @field_validator("embodiment")
-    @classmethod
-    def _known_embodiment(cls, v: str) -> str:
-        if v not in EMBODIMENTS:
-            raise ValueError(f"unknown embodiment {v!r}; known: {sorted(EMBODIMENTS)}")
-        return v
-
+    # The validators below state each rule in words; the per-embodiment members also state the lengths and
+    # views in their JSON schema, so a client generated from the document sends what is accepted.
     @field_validator("state")
     @classmethod
     def _state_length(cls, v: list[float], info: ValidationInfo) -> list[float]:
@@ -144,6 +155,71 @@ class ActRequest(BaseModel):
         if missing:
             raise ValueError(f"missing views {missing} that {emb.name} provides")
         return v
+
+
+def _exactly(n: int) -> dict[str, int]:
+    return {"minItems": n, "maxItems": n}
+
+
+def _request_of(emb: Embodiment) -> type[ActRequestBase]:
+    """`ActRequestBase` narrowed to one embodiment: its tag, state length, views and prefix width."""
+    n = emb.native_dim
+    row = Annotated[list[float], Field(json_schema_extra=_exactly(n))]
+    prefix = create_model(
+        f"RTCPrefix_{emb.name}",
+        __base__=RTCPrefix,
+        __doc__=f"{RTCPrefix.__doc__}\n\nRows of {n} values ({emb.name}).",
+        actions=(list[row], RTCPrefix.model_fields["actions"]),  # type: ignore[valid-type]
+    )
+    views = {"required": list(emb.views), "propertyNames": {"enum": list(VIEW_ORDER)}}
+    return create_model(  # type: ignore[call-overload,no-any-return]
+        f"ActRequest_{emb.name}",
+        __base__=ActRequestBase,
+        __doc__=f"A request from {emb.name} ({emb.description}): {n} state values, views {list(emb.views)}.",
+        embodiment=(Literal[emb.name], ...),  # type: ignore[valid-type]
+        state=(list[float], Field(description=f"native proprio state: {n} values", json_schema_extra=_exactly(n))),
+        images=(
+            dict[str, ImageData],
+            Field(description=f"views by name: {list(emb.views)} required", json_schema_extra=views),
+        ),
+        rtc=(prefix | None, ActRequestBase.model_fields["rtc"]),
+    )
+
+
+ACT_REQUESTS: dict[str, type[ActRequestBase]] = {name: _request_of(emb) for name, emb in EMBODIMENTS.items()}
+"""Each embodiment's request model, by embodiment name."""
+
+ActRequest = Annotated[
+    Union[tuple(ACT_REQUESTS.values())],  # type: ignore[valid-type]  # noqa: UP007
+    Discriminator("embodiment"),
+]
+"""`POST /act`'s body: a union discriminated by `embodiment`, so the OpenAPI document states each embodiment's
+state length, required views and prefix width. Validate with `ACT_REQUEST`; a validated value is an
+`ActRequestBase`."""
+
+ACT_REQUEST: TypeAdapter[ActRequestBase] = TypeAdapter(ActRequest)
+
+
+def act_request(**fields: Any) -> ActRequestBase:
+    """A validated `ActRequest` from its fields (the embodiment picks the member)."""
+    return ACT_REQUEST.validate_python(fields)
+
+
+_TAG_ERRORS = {"union_tag_invalid", "union_tag_not_found"}
+
+
+def request_errors(exc: ValidationError) -> list[ErrorDetails]:
+    """A failed `ACT_REQUEST` validation's errors located as in the body: pydantic puts the member's tag first in
+    every location (dropped here), and a missing or unknown embodiment becomes the `embodiment` field's error."""
+    return [_as_in_body(e) for e in exc.errors(include_url=False, include_context=False, include_input=False)]
+
+
+def _as_in_body(error: ErrorDetails) -> ErrorDetails:
+    if error["type"] in _TAG_ERRORS:
+        return {**error, "loc": ("embodiment",), "msg": f"unknown embodiment; known: {sorted(EMBODIMENTS)}"}
+    if error["loc"] and error["loc"][0] in ACT_REQUESTS:
+        return {**error, "loc": error["loc"][1:]}
+    return error
 
 
 class Timing(BaseModel):
