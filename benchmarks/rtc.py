@@ -1,0 +1,296 @@
+"""Real-time chunking over the network: success, waiting and boundary smoothness under injected wire delay.
+
+Starts a Zenoh router and `python -m services.inference` serving `--checkpoint` (a child process), with a
+`shared.testing.wire_delay.WireDelay` proxy in front of it that holds every response for the injected delay.
+For each delay (default 0, 50, 100, 200, 300 ms) and execution (sync, naive async, RTC) it runs the same
+`--seeds` variation seeds of one seen task through `shared.evaluation.realtime.run_realtime_trial`: a robot at
+the env's control rate (10 Hz), whose clock is simulated but whose every request really crosses the wire;
+each request's measured latency becomes the control steps it was in flight.
+
+Per cell: success (with a 95% Wilson interval), the time the robot stood still waiting for chunks per episode
+and per chunk boundary (the first chunk of an episode excluded: nothing can run before it), the steps in
+flight, and the boundary discontinuity: the jump in commanded end-effector position (mm) and in commanded
+velocity (mm/s) where two chunks meet, median and p95 over all boundaries. Writes a markdown table, a JSON
+file and a PNG.
+
+Targets (issue 38): RTC waits 0 at every delay below the chunk's remaining execution time (sync waits the
+whole delay at each boundary); RTC's success at 200 ms is within 5 points of sync at 0 ms; RTC's boundary
+discontinuity is below naive async's at every delay (median and p95).
+
+    .venv/bin/python benchmarks/rtc.py --checkpoint runs/fit/stage3/policy [--seeds 50] [--task cube_in_bin]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import queue
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from tqdm import tqdm
+
+from deploy.zenoh_router import open_router
+from shared.evaluation.realtime import EXECUTIONS, RealTimeConfig, RealTimeTrial, run_realtime_trial
+from shared.evaluation.remote import eval_seeds
+from shared.evaluation.scoring import wilson
+from shared.runtime.ports import free_port
+from shared.runtime.processes import ServiceProcess
+from shared.sim import make_env
+from shared.testing.wire_delay import WireDelay
+from shared.wire.inference_client import InferenceClient
+
+KEY = "rtc-benchmark-key"
+
+
+def _answers(url: str) -> bool:
+    try:
+        return httpx.get(url, timeout=2).status_code == 200
+    except httpx.TransportError:
+        return False
+
+
+@contextmanager
+def served(checkpoint: Path, torch_threads: int) -> Iterator[int]:
+    """The inference service on `checkpoint`, as a child process; yields its port."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    router = open_router([endpoint])
+    with tempfile.TemporaryDirectory(prefix="rtc-bench-") as tmp:
+        service = ServiceProcess(
+            "services.inference",
+            env={
+                "TANDEM_MANIFEST_KEY": KEY,
+                "TANDEM_ZENOH_CONNECT": json.dumps([endpoint]),
+                "TANDEM_INFERENCE_PORT": str(port),
+                "TANDEM_INFERENCE_CHECKPOINT": str(checkpoint.resolve()),
+                "TANDEM_INFERENCE_TORCH_THREADS": str(torch_threads),
+                "TANDEM_INFERENCE_LOG_LEVEL": "WARNING",
+            },
+            log_path=Path(tmp) / "inference.log",
+        )
+        try:
+            service.start()
+            service.wait_until(lambda: _answers(f"http://127.0.0.1:{port}/readyz"), timeout_s=180, what="ready")
+            yield port
+        finally:
+            service.stop()
+            router.close()
+
+
+def run_cell(
+    url: str, task: str, split: str, seeds: list[int], config: RealTimeConfig, *, workers: int, bar: tqdm
+) -> list[RealTimeTrial]:
+    """The seeds' trials, `workers` episodes side by side; each thread makes, uses and closes its own env (an
+    env's GL context belongs to the thread that made it) and its own client."""
+    todo = queue.SimpleQueue[tuple[int, int]]()
+    for item in enumerate(seeds):
+        todo.put(item)
+    trials: dict[int, RealTimeTrial] = {}
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        env = make_env("arm7", task, split)
+        client = InferenceClient(url, timeout_s=60.0, retry_for_s=60.0)
+        try:
+            while not errors:
+                try:
+                    i, seed = todo.get_nowait()
+                except queue.Empty:
+                    return
+                trials[i] = run_realtime_trial(env, client, seed, config)
+                bar.update()
+        except BaseException as exc:
+            errors.append(exc)
+        finally:
+            client.close()
+            env.close()
+
+    threads = [threading.Thread(target=work, name=f"robot-{k}") for k in range(workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return [trials[i] for i in range(len(seeds))]
+
+
+def summarise(trials: list[RealTimeTrial], delay_ms: float) -> dict[str, Any]:
+    k, n = sum(t.result.success for t in trials), len(trials)
+    low, high = wilson(k, n)
+    jumps = np.concatenate([t.jumps for t in trials]) if trials else np.zeros((0, 2))
+    boundaries = sum(len(t.in_flight) for t in trials)
+    latencies = np.concatenate([t.latencies_s for t in trials]) * 1000
+    sent = [d for t in trials for d in t.sent_delays]
+    flight = [f for t in trials for f in t.in_flight]
+    return {
+        "delay_ms": delay_ms, "n": n, "successes": k, "success": k / n, "ci95": [low, high],
+        "wait_s_per_episode": float(np.mean([t.wait_s for t in trials])),
+        "wait_ms_per_boundary": float(sum(t.wait_s for t in trials) / max(boundaries, 1) * 1000),
+        "boundaries": boundaries,
+        "latency_ms_p50": float(np.percentile(latencies, 50)), "latency_ms_p95": float(np.percentile(latencies, 95)),
+        "steps_in_flight_mean": float(np.mean(flight)) if flight else 0.0,
+        "sent_delay_mean": float(np.mean(sent)) if sent else None,
+        "jump_mm_p50": float(np.percentile(jumps[:, 0], 50) * 1000),
+        "jump_mm_p95": float(np.percentile(jumps[:, 0], 95) * 1000),
+        "vjump_mm_s_p50": float(np.percentile(jumps[:, 1], 50) * 1000),
+        "vjump_mm_s_p95": float(np.percentile(jumps[:, 1], 95) * 1000),
+        "steps_mean": float(np.mean([t.result.steps for t in trials])),
+    }  # fmt: skip
+
+
+def verdicts(cells: dict[str, dict[str, dict[str, Any]]], remaining_s: float) -> list[str]:
+    out = []
+    rtc, naive, sync = cells["rtc"], cells["async"], cells["sync"]
+    below = [d for d in rtc if float(d) / 1000 < remaining_s]
+    waits = {d: rtc[d]["wait_ms_per_boundary"] for d in below}
+    out.append(
+        f"RTC waits 0 at every delay below the chunk's remaining execution ({remaining_s * 1000:.0f} ms): "
+        f"{'yes' if all(w == 0 for w in waits.values()) else 'NO'} (ms per boundary: {waits})"
+    )
+    if "0" in sync and "200" in rtc:
+        gap = (rtc["200"]["success"] - sync["0"]["success"]) * 100
+        out.append(
+            f"RTC at 200 ms vs sync at 0 ms: {rtc['200']['success'] * 100:.1f} vs {sync['0']['success'] * 100:.1f} "
+            f"({gap:+.1f} points; target within 5): {'yes' if abs(gap) <= 5 or gap > 0 else 'NO'}; "
+            f"naive async at 200 ms: {naive['200']['success'] * 100:.1f}"
+        )
+    smoother = all(
+        rtc[d][q] < naive[d][q] for d in rtc for q in ("jump_mm_p50", "jump_mm_p95", "vjump_mm_s_p50", "vjump_mm_s_p95")
+    )
+    out.append(
+        f"RTC's boundary jumps below naive async's at every delay (median and p95): {'yes' if smoother else 'NO'}"
+    )
+    return out
+
+
+def plot(cells: dict[str, dict[str, dict[str, Any]]], out: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
+    for execution, by_delay in cells.items():
+        delays = [float(d) for d in by_delay]
+        rows = list(by_delay.values())
+        axes[0].errorbar(
+            delays, [r["success"] * 100 for r in rows],
+            yerr=np.array([[(r["success"] - r["ci95"][0]) * 100, (r["ci95"][1] - r["success"]) * 100] for r in rows]).T,
+            marker="o", capsize=3, label=execution,
+        )  # fmt: skip
+        axes[1].plot(delays, [r["wait_ms_per_boundary"] for r in rows], marker="o", label=execution)
+        axes[2].plot(delays, [r["jump_mm_p95"] for r in rows], marker="o", label=f"{execution} p95")
+        axes[2].plot(delays, [r["jump_mm_p50"] for r in rows], marker=".", ls="--", label=f"{execution} p50")
+        axes[3].plot(delays, [r["vjump_mm_s_p95"] for r in rows], marker="o", label=f"{execution} p95")
+        axes[3].plot(delays, [r["vjump_mm_s_p50"] for r in rows], marker=".", ls="--", label=f"{execution} p50")
+    labels = ("success (%)", "waiting per boundary (ms)", "position jump at boundaries (mm)", "velocity jump (mm/s)")
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_xlabel("injected delay (ms)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    axes[2].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+
+
+def table(cells: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    lines = [
+        "| execution | delay (ms) | success | 95% CI | wait / episode (s) | wait / boundary (ms) "
+        "| latency p50 / p95 (ms) | steps in flight | position jump p50 / p95 (mm) | velocity jump p50 / p95 (mm/s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for execution, by_delay in cells.items():
+        for d, r in by_delay.items():
+            lines.append(
+                f"| {execution} | {d} | {r['successes']}/{r['n']} ({r['success'] * 100:.0f}%) "
+                f"| {r['ci95'][0] * 100:.0f}-{r['ci95'][1] * 100:.0f} | {r['wait_s_per_episode']:.2f} "
+                f"| {r['wait_ms_per_boundary']:.1f} | {r['latency_ms_p50']:.0f} / {r['latency_ms_p95']:.0f} "
+                f"| {r['steps_in_flight_mean']:.2f} | {r['jump_mm_p50']:.1f} / {r['jump_mm_p95']:.1f} "
+                f"| {r['vjump_mm_s_p50']:.0f} / {r['vjump_mm_s_p95']:.0f} |"
+            )
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", type=Path, required=True, help="policy directory (e.g. runs/fit/stage3/policy)")
+    ap.add_argument("--task", default="cube_in_bin")
+    ap.add_argument("--split", default="seen")
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--delays", type=float, nargs="+", default=[0, 50, 100, 200, 300], help="injected, ms")
+    ap.add_argument("--executions", nargs="+", default=list(EXECUTIONS), choices=EXECUTIONS)
+    ap.add_argument("--execute-steps", type=int, default=8, help="actions of each chunk before the next takes over")
+    ap.add_argument("--workers", type=int, default=4, help="episodes run side by side (threads)")
+    ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=Path("docs/results/rtc.md"))
+    args = ap.parse_args()
+
+    seeds = eval_seeds(args.seeds)
+    cells: dict[str, dict[str, dict[str, Any]]] = {e: {} for e in args.executions}
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    with served(args.checkpoint, args.torch_threads) as port, WireDelay(port) as wire:
+        bar = tqdm(total=len(args.delays) * len(args.executions) * len(seeds), desc="episodes", unit="ep")
+        horizons: set[int] = set()
+        try:
+            for delay in args.delays:
+                wire.delay_s = delay / 1000
+                for execution in args.executions:
+                    config = RealTimeConfig(execution, execute_steps=args.execute_steps)
+                    trials = run_cell(wire.url, args.task, args.split, seeds, config, workers=args.workers, bar=bar)
+                    horizons.update(t.horizon for t in trials)
+                    cell = summarise(trials, delay)
+                    cells[execution][f"{delay:g}"] = cell
+                    bar.set_postfix_str(f"{execution}@{delay:g}ms {cell['success'] * 100:.0f}%")
+        finally:
+            bar.close()
+    elapsed = time.perf_counter() - t0
+    env = make_env("arm7", args.task, args.split)
+    dt = env.control_dt
+    env.close()
+    (horizon,) = horizons
+    # What is left of a chunk when the next request leaves: at least horizon - execute_steps steps.
+    remaining_s = (horizon - args.execute_steps) * dt
+    lines = [
+        "# Real-time chunking over the network",
+        "",
+        f"Command: `.venv/bin/python benchmarks/rtc.py --checkpoint {args.checkpoint} --seeds {args.seeds} "
+        f"--task {args.task} --execute-steps {args.execute_steps} --workers {args.workers}`",
+        "",
+        f"Task {args.task} on split {args.split}, {args.seeds} variation seeds per cell (the same seeds in every "
+        f"cell), control at {1 / dt:.0f} Hz, horizon {horizon}, {args.execute_steps} actions per chunk; the delay is "
+        f"added to every response on the wire. Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} "
+        f"cores, load average {load_before[0]:.2f} at the start; {elapsed / 60:.1f} minutes.",
+        "",
+        *table(cells),
+        "",
+        "Against the issue's targets:",
+        "",
+        *[f"- {v}" for v in verdicts(cells, remaining_s)],
+        "",
+        f"![rtc]({args.out.with_suffix('.png').name})",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    record = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, "cells": cells}
+    args.out.with_suffix(".json").write_text(json.dumps(record, indent=1))
+    plot(cells, args.out.with_suffix(".png"), f"{args.task} ({args.split}), {args.seeds} seeds per point")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
