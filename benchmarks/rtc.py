@@ -40,7 +40,8 @@ import numpy as np
 from tqdm import tqdm
 
 from deploy.zenoh_router import open_router
-from shared.evaluation.realtime import EXECUTIONS, RealTimeConfig, RealTimeTrial, run_realtime_trial
+from shared.core.realtime import EXECUTIONS
+from shared.evaluation.realtime import RealTimeConfig, RealTimeTrial, run_realtime_trial
 from shared.evaluation.remote import eval_seeds
 from shared.evaluation.scoring import wilson
 from shared.runtime.ports import free_port

@@ -10,6 +10,7 @@ and logs it, and `on_failure` counts it in this app's metrics too.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import os
@@ -45,14 +46,23 @@ while a swap shares the cores with serving."""
 
 
 def smoke_test(policy: VLWAPolicy, embodiments: Iterable[str] = EMBODIMENTS) -> None:
-    """One chunk per embodiment on blank views; raises unless every output is finite and of the right shape."""
+    """One chunk per embodiment on blank views, then one real-time-chunking chunk inpainted onto the first; raises
+    unless every output is finite and of the right shape and the frozen step came back. The guided chunk also
+    warms up the autograd path RTC requests take (unwarmed, the first one took over half a second here)."""
     size = policy.config.vlm.vision.image_size
     blank = np.zeros((size, size, 3), np.uint8)
     requests = [
         PolicyRequest(dict.fromkeys(EMBODIMENTS[n].views, blank), "smoke test", np.zeros(EMBODIMENTS[n].native_dim), n)
         for n in embodiments
     ]
-    for req, res in zip(requests, policy.act_batch(requests, steps=SMOKE_FLOW_STEPS), strict=True):
+    results = policy.act_batch(requests, steps=SMOKE_FLOW_STEPS)
+    if requests:
+        guided = dataclasses.replace(requests[0], prefix=results[0].native[1:], delay=1)
+        requests.append(guided)
+        results += policy.act_batch([guided], steps=SMOKE_FLOW_STEPS)
+        if not np.allclose(results[-1].native[0], results[0].native[1], atol=1e-4):
+            raise ValueError("smoke test: the real-time chunking prefix was not reproduced")
+    for req, res in zip(requests, results, strict=True):
         H, d = policy.config.expert.horizon, EMBODIMENTS[req.embodiment].native_dim
         if res.native.shape != (H, d) or not (np.isfinite(res.native).all() and np.isfinite(res.canonical).all()):
             raise ValueError(f"smoke test: {req.embodiment} chunk is not finite ({H}, {d})")
@@ -61,7 +71,9 @@ def smoke_test(policy: VLWAPolicy, embodiments: Iterable[str] = EMBODIMENTS) -> 
 def startup_policy(checkpoint: Path | None, seed: int) -> Served:
     """The policy served before any announcement: `checkpoint`, else a random init of the same architecture."""
     if checkpoint is None:
-        return Served(VLWAPolicy.random_init(seed=seed), 0, "random_init", time.time())
+        policy = VLWAPolicy.random_init(seed=seed)
+        smoke_test(policy)  # not to test it: to warm up its paths before the first request
+        return Served(policy, 0, "random_init", time.time())
     policy = VLWAPolicy.load(checkpoint)
     smoke_test(policy)
     # A trainer's checkpoint names its version; anything that is not a number counts as version 0.

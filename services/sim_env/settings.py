@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, CliSuppress, SettingsConfigDict
 
+from shared.core.realtime import Execution
 from shared.wire.settings import SecretSettings, ZenohSettings, load_secrets
 
 RewardMode = Literal["progress", "sparse"]
@@ -81,6 +82,18 @@ class SimSettings(BaseSettings):
     image_size: int = Field(64, ge=8, description="camera image side (must match the served policy)")
     # K = 4, the inner loop's measured best: the residual and the operator react twice as often as at 8.
     chunk_steps: int = Field(4, ge=1, description="K: steps of each policy chunk that are executed")
+    execution: Execution = Field(
+        "sync", description="sync: ask for the next chunk after K steps and wait for it; async: ask request_lead "
+        "steps before the K-th and keep executing the chunk meanwhile; rtc: async, the request carrying the "
+        "chunk's unexecuted rest for real-time chunking",
+    )  # fmt: skip
+    request_lead: int = Field(
+        2, ge=1, description="async/rtc: steps before a chunk's K-th at which the next request leaves (<= K)"
+    )
+    control_hz: float = Field(
+        0.0, ge=0.0, description="pace env steps to this control rate, as the robot would run (0: as fast as the "
+        "simulator goes)",
+    )  # fmt: skip
     max_steps: int | None = Field(None, ge=1, description="env steps per episode (default: the task's limit)")
     episodes: int = Field(0, ge=0, description="episodes per env before the worker exits (0: run until stopped)")
     reward: RewardMode = Field("progress", description="progress (subtask increments) or sparse (1 on success)")
@@ -121,6 +134,8 @@ class SimSettings(BaseSettings):
                 raise ValueError(f"tasks: {task!r} has no rollout stages (shared/sim/stages.py)")
         if not self.tasks:
             raise ValueError("tasks: give at least one task")
+        if self.execution != "sync" and self.request_lead > self.chunk_steps:
+            raise ValueError(f"request_lead: {self.request_lead} exceeds chunk_steps {self.chunk_steps}")
         return self
 
     @property

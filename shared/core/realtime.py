@@ -16,9 +16,14 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+Execution = Literal["sync", "async", "rtc"]
+"""sync: ask after the chunk's steps and wait; async: ask ahead and keep executing; rtc: async with the prefix"""
+EXECUTIONS: tuple[Execution, ...] = ("sync", "async", "rtc")
 
 
 def steps_in_flight(latency_s: float, control_dt: float) -> int:

@@ -22,20 +22,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from shared.core.geometry import matrix_to_pose6, pose6_to_matrix, se3_inverse
-from shared.core.realtime import DelayEstimate, boundary_jumps, steps_in_flight, trigger_index
+from shared.core.realtime import DelayEstimate, Execution, boundary_jumps, steps_in_flight, trigger_index
 from shared.evaluation.scoring import TrialResult
 from shared.sim import TandemEnv
 from shared.wire.inference_client import InferenceClient
 from shared.wire.schemas.act import ActResponse
-
-Execution = Literal["sync", "async", "rtc"]
-EXECUTIONS: tuple[Execution, ...] = ("sync", "async", "rtc")
 
 
 @dataclass(frozen=True)

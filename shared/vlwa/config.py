@@ -241,11 +241,22 @@ class ExpertConfig:
     the second-to-last block, with no final norm, so their scale is the world model's, not U_t's (which
     the VLM normalises). Measured on the medium recipe: D_t's RMS 1.87 against U_t's 1.00, and alone it
     changed little (seen PnP-Easy 67.5 against 66.25)."""
+    train_prefix_delay: int = 0
+    """Training-time real-time chunking (Black et al. 2025, "Training-Time Action Conditioning"): with
+    probability `train_prefix_prob` a training chunk's first d ~ U{1..train_prefix_delay} steps are given
+    clean (flow time 1) and left out of the loss, so the expert learns to continue a committed prefix. A
+    request's real-time-chunking prefix is then imposed the same way (its `delay` steps held, no guidance,
+    no gradients) instead of inpainted. 0: off (requests with a prefix are inpainted with guidance)."""
+    train_prefix_prob: float = 0.5
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
         if not 0.0 <= self.wm_drop < 1.0:
             raise ValueError(f"expert: wm_drop must be in [0, 1), got {self.wm_drop}")
+        if not 0 <= self.train_prefix_delay < self.horizon:
+            raise ValueError(f"expert: train_prefix_delay must be in [0, horizon), got {self.train_prefix_delay}")
+        if not 0.0 < self.train_prefix_prob <= 1.0:
+            raise ValueError(f"expert: train_prefix_prob must be in (0, 1], got {self.train_prefix_prob}")
 
 
 @dataclass(frozen=True)

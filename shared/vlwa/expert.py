@@ -107,6 +107,34 @@ class ActionExpert(nn.Module):
         """x_tau (B, H, 130), tau (B,) -> predicted velocity (B, H, 130)."""
         return self._velocity(ctx, x_tau, tau, self.queries + self.time(tau)[:, None], ctx.kv)
 
+    def _token_velocity(self, ctx: ExpertContext, x_tau: Tensor, tau: Tensor) -> Tensor:
+        """`velocity` with a flow time per token, tau (B, H) (1 where a step is given clean)."""
+        B, H = tau.shape
+        token_bias = self.queries + self.time(tau.reshape(-1)).view(B, H, -1)
+        return self._velocity(ctx, x_tau, tau, token_bias, ctx.kv)
+
+    def sample_prefixed(
+        self, ctx: ExpertContext, noise: Tensor, target: Tensor, frozen: Tensor, steps: int | None = None
+    ) -> Tensor:
+        """`sample` with the steps `frozen` (B, H) held at `target` (B, H, 130) at flow time 1: training-time
+        real-time chunking, for an expert trained to continue such a prefix (`ExpertConfig.train_prefix_delay`)."""
+        n = steps or self.config.flow_steps
+        keep = frozen[..., None]
+        x = torch.where(keep, target, noise)
+        for k in range(n):
+            tau = torch.where(frozen, 1.0, k / n)
+            x = torch.where(keep, target, x + self._token_velocity(ctx, x, tau) / n)
+        return x
+
+    def train_prefix(self, batch: int, generator: torch.Generator | None, device: torch.device) -> Tensor | None:
+        """(B, H) the training chunks' clean prefix steps under training-time real-time chunking, else None."""
+        top, H = self.config.train_prefix_delay, self.config.horizon
+        if not top or not self.training:
+            return None
+        on = torch.rand(batch, generator=generator, device=device) < self.config.train_prefix_prob
+        delay = torch.randint(1, top + 1, (batch,), generator=generator, device=device) * on
+        return torch.arange(H, device=device)[None] < delay[:, None]
+
     def sample(self, ctx: ExpertContext, noise: Tensor, steps: int | None = None) -> Tensor:
         """Euler integration from `noise` (B, H, 130) at tau = 0 to the chunk at tau = 1, reusing ctx."""
         n = steps or self.config.flow_steps
@@ -155,5 +183,10 @@ class ActionExpert(nn.Module):
         """Masked flow matching (paper Eq. masked_flow_matching) on normalised chunks (B, H, 130)."""
         eps = torch.randn(actions.shape, generator=generator, device=actions.device)
         tau = sample_tau(actions.shape[0], generator, actions.device, self.config.tau_schedule)
-        v_hat = self.velocity(ctx, interpolate(eps, actions, tau), tau)
-        return masked_fm_loss(v_hat, target_velocity(eps, actions), mask)
+        frozen = self.train_prefix(actions.shape[0], generator, actions.device)
+        if frozen is None:
+            v_hat = self.velocity(ctx, interpolate(eps, actions, tau), tau)
+            return masked_fm_loss(v_hat, target_velocity(eps, actions), mask)
+        tau_tokens = torch.where(frozen, 1.0, tau[:, None])  # a clean prefix is at the flow's end
+        v_hat = self._token_velocity(ctx, interpolate(eps, actions, tau_tokens), tau_tokens)
+        return masked_fm_loss(v_hat, target_velocity(eps, actions), mask * (~frozen)[..., None])

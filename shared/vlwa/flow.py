@@ -45,8 +45,8 @@ def sample_tau(
 
 
 def interpolate(eps: Tensor, y: Tensor, tau: Tensor) -> Tensor:
-    """x_tau = (1 - tau) eps + tau y, with tau (B,) broadcast over the trailing dims."""
-    t = tau.view(-1, *([1] * (y.dim() - 1)))
+    """x_tau = (1 - tau) eps + tau y, with tau (B,) or per token (B, H) broadcast over the trailing dims."""
+    t = tau.view(*tau.shape, *([1] * (y.dim() - tau.dim())))
     return (1.0 - t) * eps + t * y
 
 
@@ -59,10 +59,11 @@ MIN_GAP = 0.05
 
 
 def velocity_from_clean(y_hat: Tensor, x_tau: Tensor, tau: Tensor) -> Tensor:
-    """v_hat = (y_hat - x_tau) / max(1 - tau, MIN_GAP), tau (B,) or scalar broadcast over trailing dims."""
+    """v_hat = (y_hat - x_tau) / max(1 - tau, MIN_GAP); tau scalar, (B,) or per token (B, H), broadcast over
+    the trailing dims."""
     gap = (1.0 - tau).clamp_min(MIN_GAP)
-    if gap.dim() == 1:
-        gap = gap.view(-1, *([1] * (x_tau.dim() - 1)))
+    if 0 < gap.dim() < x_tau.dim():
+        gap = gap.view(*gap.shape, *([1] * (x_tau.dim() - gap.dim())))
     return (y_hat - x_tau) / gap
 
 

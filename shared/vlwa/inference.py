@@ -90,9 +90,13 @@ def _act_batch(
         if len(plain):
             out[plain] = model.expert.sample(ctx.select(plain), noise[plain], steps)
         target, weights = prefix_targets(parts, [requests[i] for i in guided], H)
-        out[rows] = model.expert.sample_inpainted(
-            ctx.select(rows), noise[rows], target, weights, steps=steps, cap=guidance_cap
-        )
+        if parts.config.expert.train_prefix_delay:  # trained to continue a prefix: hold its delay steps
+            frozen = torch.arange(H)[None] < torch.tensor([requests[i].delay for i in guided])[:, None]
+            out[rows] = model.expert.sample_prefixed(ctx.select(rows), noise[rows], target, frozen, steps)
+        else:
+            out[rows] = model.expert.sample_inpainted(
+                ctx.select(rows), noise[rows], target, weights, steps=steps, cap=guidance_cap
+            )
         chunks = out.numpy()
     embeddings = pool(U, U_valid).numpy()
     version = parts.info.version

@@ -102,6 +102,38 @@ def test_transitions_and_summaries_flow_to_the_edge(stack: Stack, make_edge: Mak
     assert stats["inference_adapter_unavailable"] >= 1  # asked for edge-flow's adapter, served without it
 
 
+@pytest.mark.parametrize("execution", ["async", "rtc"])
+def test_asking_ahead_keeps_the_env_moving_and_the_transitions_consistent(
+    stack: Stack, make_edge: MakeEdge, tmp_path: Path, execution: str
+) -> None:
+    node, edge_id = f"sim-{execution}", f"edge-{execution}"
+    edge = make_edge(stack.session(), edge_id)
+    worker = stack.worker(
+        tmp_path, "--max-steps", "40", "--episodes", "1", "--execution", execution, "--request-lead", "3",
+        "--control-hz", "20", node_id=node, edge_id=edge_id,
+    )  # fmt: skip
+    wait_until(lambda: len(edge.episodes) == 1, 120, "the episode summary", worker)
+    wait_until(lambda: not worker.alive(), 30, "the worker exits after its episode")
+    assert worker.returncode == 0
+    ts = [t for _, t in edge.transitions]
+    lengths = [len(t.executed_action) for t in ts]
+    # Paced at 20 Hz, each answer comes within the 3 * 50 ms the request leaves early (or a little later):
+    # every decision runs at least K = 8 steps (more while its successor is late), and all 40 ran.
+    assert sum(lengths) == 40 and all(n >= 8 for n in lengths[:-1]) and ts[-1].done
+    assert [t.obs_ref.step for t in ts] == [sum(lengths[:i]) for i in range(len(ts))]
+    for t, nxt in itertools.pairwise(ts):
+        np.testing.assert_array_equal(t.next_state, nxt.state)
+        np.testing.assert_array_equal(t.next_reference_action, nxt.reference_action)
+    for t in ts:
+        assert t.reference_action.shape == (16, 130) and not t.intervention
+        # The reference chunk is rebased onto the decision's start and begins where execution began: the
+        # executed rows are the policy's own (no adapter), whatever the delay was.
+        np.testing.assert_allclose(t.executed_action, t.reference_action[: len(t.executed_action)], atol=1e-4)
+    stats = edge.stats(node)
+    assert stats["ahead_asked"] == len(ts) - 1 + stats.get("ahead_discarded", 0)  # the last one was for nothing
+    assert stats["steps"] == 40 and stats.get("ahead_idle_waits", 0) == 0  # never waited for a chunk
+
+
 def test_operator_takeover_corrections_release_and_estop(stack: Stack, make_edge: MakeEdge, tmp_path: Path) -> None:
     edge = make_edge(stack.session(), "edge-op")
     worker = stack.worker(tmp_path, "--max-steps", "2000", node_id="sim-op", edge_id="edge-op")
@@ -157,15 +189,16 @@ def test_operator_takeover_corrections_release_and_estop(stack: Stack, make_edge
     assert ep.extras["rl"]["operator"].count("alice") == 5
 
 
+@pytest.mark.parametrize("execution", ["sync", "rtc"])
 def test_simulated_operator_takes_over_a_stalled_policy_and_releases(
-    stack: Stack, make_edge: MakeEdge, operator_api: Callable[[Edge], OperatorAPI], tmp_path: Path
+    stack: Stack, make_edge: MakeEdge, operator_api: Callable[[Edge], OperatorAPI], tmp_path: Path, execution: str
 ) -> None:
     edge = make_edge(stack.session(), "edge-sim")
     api = operator_api(edge)
     worker = stack.worker(
         tmp_path, "--max-steps", "400", "--operator.enabled", "true", "--operator.api-url", api.url,
         "--operator.stall-decisions", "2", "--operator.stray-decisions", "0", "--operator.budget-steps", "80",
-        "--takeover-penalty", "0.25", node_id="sim-sim", edge_id="edge-sim",
+        "--takeover-penalty", "0.25", "--execution", execution, node_id="sim-sim", edge_id="edge-sim",
     )  # fmt: skip
 
     def released() -> bool:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from shared.core.embodiments import get_embodiment
 from shared.vlwa import PolicyRequest, VLWAPolicy
+from shared.vlwa.config import PolicyConfig
 from shared.vlwa.expert import ExpertContext
 from shared.vlwa.inputs import request_observation, state_tensors, wm_features
 from shared.vlwa.rtc import guidance_weight, prefix_weights
@@ -158,3 +159,81 @@ def test_a_prefix_that_does_not_fit_is_refused_naming_the_field(
             policy.act_batch([bad])
     with pytest.raises(ValueError, match=r"^delay:"):
         policy.act_batch([dataclasses.replace(request, delay=2)])
+
+
+# ----- training-time real-time chunking (ExpertConfig.train_prefix_delay) ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def prefix_trained() -> VLWAPolicy:
+    """A policy whose expert is configured for training-time RTC (up to 4 clean prefix steps)."""
+    config = PolicyConfig()
+    expert = dataclasses.replace(config.expert, train_prefix_delay=4, train_prefix_prob=0.5)
+    return VLWAPolicy.random_init(dataclasses.replace(config, expert=expert), seed=0)
+
+
+def test_training_prefixes_are_leading_steps_within_the_delay(prefix_trained: VLWAPolicy) -> None:
+    expert, H = prefix_trained.model.expert, prefix_trained.config.expert.horizon
+    expert.train()
+    try:
+        frozen = expert.train_prefix(4000, _gen(0), torch.device("cpu"))
+    finally:
+        expert.eval()
+    assert frozen is not None and frozen.shape == (4000, H)
+    delays = frozen.sum(1)
+    assert torch.equal(frozen, torch.arange(H)[None] < delays[:, None])  # a prefix is the chunk's first steps
+    assert int(delays.max()) == 4 and set(delays.tolist()) == {0, 1, 2, 3, 4}
+    assert 0.45 < float((delays > 0).float().mean()) < 0.55  # train_prefix_prob
+    assert expert.train_prefix(8, _gen(0), torch.device("cpu")) is None  # never outside training
+
+
+def test_the_prefixed_loss_leaves_the_given_steps_out(
+    prefix_trained: VLWAPolicy, random_views, random_state, rng
+) -> None:
+    expert, H = prefix_trained.model.expert, prefix_trained.config.expert.horizon
+    requests = [_request(rng, random_views, random_state) for _ in range(3)]
+    with torch.no_grad():
+        ctx = _context(prefix_trained, requests)
+    actions = torch.randn(3, H, 130, generator=_gen(1))
+    first_step, last_step = torch.zeros(3, H, 130), torch.zeros(3, H, 130)
+    first_step[:, 0], last_step[:, -1] = 1.0, 1.0
+    always = dataclasses.replace(expert.config, train_prefix_prob=1.0)
+    expert.config, saved = always, expert.config
+    expert.train()
+    try:
+        with torch.no_grad():
+            # with a prefix on every chunk, step 0 is always given: only the steps after it are learned
+            assert float(expert.loss(ctx, actions, first_step, _gen(2))) == 0.0
+            assert float(expert.loss(ctx, actions, last_step, _gen(2))) > 0.0
+    finally:
+        expert.eval()
+        expert.config = saved
+
+
+def test_prefixed_sampling_holds_the_prefix_and_is_plain_without_one(
+    prefix_trained: VLWAPolicy, random_views, random_state, rng
+) -> None:
+    expert, H = prefix_trained.model.expert, prefix_trained.config.expert.horizon
+    with torch.no_grad():
+        ctx = _context(prefix_trained, [_request(rng, random_views, random_state) for _ in range(2)])
+        noise, target = torch.randn(2, H, 130, generator=_gen(3)), torch.randn(2, H, 130, generator=_gen(4))
+        frozen = torch.arange(H)[None] < torch.tensor([3, 0])[:, None]
+        held = expert.sample_prefixed(ctx, noise, target, frozen)
+        plain = expert.sample(ctx, noise)
+    assert torch.equal(held[0, :3], target[0, :3]) and not torch.allclose(held[0, 3:], plain[0, 3:])
+    torch.testing.assert_close(held[1], plain[1], rtol=1e-4, atol=1e-5)  # nothing frozen: the plain sampler
+
+
+def test_a_prefix_trained_policy_continues_the_prefix_without_guidance(
+    prefix_trained: VLWAPolicy, random_views, random_state, rng
+) -> None:
+    H = prefix_trained.config.expert.horizon
+    rtc = _with_prefix(prefix_trained, _request(rng, random_views, random_state), length=H - 4, delay=3)
+    plain = _request(rng, random_views, random_state, "biarm")
+    assert rtc.prefix is not None
+    results = prefix_trained.act_batch([rtc, plain], generator=_gen(5))
+    assert np.array_equal(results[0].native[:3], rtc.prefix[:3])
+    g = _gen(5)
+    alone = [prefix_trained.act_batch([rtc], generator=g)[0], prefix_trained.act_batch([plain], generator=g)[0]]
+    for a, b in zip(results, alone, strict=True):
+        np.testing.assert_allclose(a.native, b.native, rtol=1e-4, atol=1e-4)

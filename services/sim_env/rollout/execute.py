@@ -5,21 +5,27 @@ chunk, the VLWA reference action row, the executed canonical row, the decision's
 intervention flag and operator, model and residual versions (-1: none), phase, step reward). The
 slot's `interrupted` is asked before each step, so a stop, pause or takeover never waits for the end
 of a chunk.
+
+A policy decision of an env that asks ahead (execution async or rtc) follows a `ChunkPlan`: the answer's
+world-frame targets from its delay on, the step at which the next request leaves, and the K steps after
+which the env switches as soon as that answer is there (it keeps executing the chunk until then).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from services.sim_env.rollout.ahead import to_camera
 from services.sim_env.rollout.control import ControlState
 from services.sim_env.rollout.episode import EpisodeRun
 from services.sim_env.rollout.operator import SimOperator
+from services.sim_env.rollout.pacing import Pace
 from services.sim_env.rollout.reward import decision_reward
 from services.sim_env.rollout.transitions import (
     DEFAULT_RESIDUAL_DIMS,
@@ -47,6 +53,7 @@ class DecisionHost(Protocol):
 
     env: TandemEnv
     cfg: SimSettings
+    pace: Pace
     env_id: str
     task: str
     views: tuple[str, ...]
@@ -54,6 +61,20 @@ class DecisionHost(Protocol):
     operator: SimOperator | None
 
     def interrupted(self, mode: Mode) -> bool: ...
+
+
+@dataclass(frozen=True)
+class ChunkPlan:
+    """How a policy decision of an env that asks ahead runs (see the module docstring)."""
+
+    rows_world: NDArray[np.float64]
+    """native targets to execute, ee poses in the world frame"""
+    ask_at: int
+    """index of `rows_world` before which the next request leaves (with ``rows_world[ask_at:]``, unexecuted)"""
+    switch_after: int
+    """steps after which the decision ends as soon as the next answer has arrived"""
+    ask: Callable[[NDArray[np.float64]], None]
+    arrived: Callable[[], bool]
 
 
 @dataclass(frozen=True)
@@ -73,10 +94,29 @@ def _native_steps(env: TandemEnv, actions: Iterator[NDArray[np.floating]]) -> St
         yield StepResult(*env.step(np.asarray(action, dtype=np.float32))), None
 
 
+def _world_steps(env: TandemEnv, rows_world: NDArray[np.float64], start: DecisionStart, cam_t: NDArray) -> Steps:
+    """Each world-frame target in the head-camera frame of the step that executes it; the canonical row is the
+    command, relative to the decision's start (as a chunk's own row is, before the env clips anything)."""
+    for row in rows_world:
+        info = env.last_info
+        assert info is not None
+        cam = np.asarray(info["cam_world"]["head"])
+        action = to_camera(env.embodiment, row[None], cam)
+        command = canonical_of_native(env.embodiment, action, start.state, cam_t, cam[None])[0]
+        yield StepResult(*env.step(action[0].astype(np.float32))), command
+
+
 def execute(
-    slot: DecisionHost, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart
+    slot: DecisionHost,
+    run: EpisodeRun,
+    mode: Mode,
+    response: ActResponse,
+    start: DecisionStart,
+    *,
+    plan: ChunkPlan | None = None,
 ) -> Decision | None:
-    """Run one decision of `mode`; its transition (None if no step could run, e.g. a stop came first)."""
+    """Run one decision of `mode` (a policy decision by `plan` if given); its transition (None if no step
+    could run, e.g. a stop came first)."""
     env, cfg = slot.env, slot.cfg
     info0 = env.last_info
     assert info0 is not None
@@ -87,8 +127,12 @@ def execute(
     operator = ""
     if mode == "policy":
         if response.base_canonical is not None:
-            residual = knot_residual(canonical, start.reference_action, DEFAULT_RESIDUAL_DIMS, cfg.residual_knots)
-        steps, limit = _chunk_steps(env, canonical, min(cfg.chunk_steps, len(canonical))), cfg.chunk_steps
+            base = np.asarray(response.base_canonical, dtype=np.float32)
+            residual = knot_residual(canonical, base, DEFAULT_RESIDUAL_DIMS, cfg.residual_knots)
+        if plan is None:
+            steps, limit = _chunk_steps(env, canonical, min(cfg.chunk_steps, len(canonical))), cfg.chunk_steps
+        else:
+            steps, limit = _world_steps(env, plan.rows_world, start, cam_t), len(plan.rows_world)
     elif mode == "expert":
         op = slot.operator
         assert op is not None
@@ -114,6 +158,12 @@ def execute(
     for i in range(limit):
         if slot.interrupted(mode):
             break
+        if plan is not None:
+            if i >= plan.switch_after and plan.arrived():
+                break
+            if i == plan.ask_at:
+                plan.ask(plan.rows_world[i:])
+        slot.pace.tick()
         before = observe(env, env.last_obs, env.last_info)
         item = next(steps, None)
         if item is None:

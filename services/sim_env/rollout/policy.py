@@ -4,7 +4,8 @@
 wraps it so that a rollout never gives up on a restarting service (the env simply waits, which a
 simulator can do for free) and never stops because its edge has not published a residual adapter yet:
 a request naming an adapter the service does not have (422) or cannot apply (409) is repeated without
-it, and the adapter is tried again after `adapter_retry_s`.
+it, and the adapter is tried again after `adapter_retry_s`. A real-time-chunking prefix from a version the
+service no longer serves (409 after a hot swap) is dropped and the request repeated without it.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ class PolicyLink:
     def act(
         self, *, embodiment: str, instruction: str, state: NDArray[np.floating], views: Mapping[str, Any], **ids: Any
     ) -> ActResponse | None:
-        """The policy's chunk for this observation (mode explore, embedding requested); None once stopped."""
+        """The policy's chunk for this observation (mode explore, embedding requested); None once stopped.
+        `ids` are further request fields (ids, ``camera_world``, ``rtc``)."""
         while not self._stop.is_set():
             adapter = self.adapter if time.monotonic() >= self._adapter_off_until else None
             try:
@@ -70,6 +72,10 @@ class PolicyLink:
                     self._adapter_off_until = time.monotonic() + self._adapter_retry_s
                     self.counts["adapter_unavailable"] += 1
                     log.info("%s: adapter %r not usable (%s); asking without it", self.client_id, adapter, exc)
+                    continue
+                if exc.status == 409 and ids.get("rtc") is not None and "prefix_version" in str(exc):
+                    ids = {**ids, "rtc": None}
+                    self.counts["prefix_refused"] += 1
                     continue
                 if exc.status is not None:
                     raise  # a refused request is a bug on this side: retrying would not help

@@ -3,7 +3,8 @@
 Each decision: wait until the env may move (`_ready`: router reachable, not paused or stopped, and
 under a takeover only with something to execute), observe, ``POST /act``, execute up to K steps of
 the policy's chunk, of the simulated operator's expert, or of an operator's correction (`execute`),
-record every step, and queue the decision's `Transition` until the next decision completes it. At the
+record every step, and queue the decision's `Transition` until the next decision completes it (with
+execution async or rtc, the next ``POST /act`` leaves while the chunk runs: `ahead.AskAhead`). At the
 episode's end: the last transition, the recording closed, an `EpisodeSummary`. A stop (worker
 shutdown) cuts the episode short: recorded as incomplete, summary ``complete=False, success=False``.
 """
@@ -16,14 +17,17 @@ import time
 from collections import Counter
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from services.sim_env.rollout.ahead import Answer, AskAhead, rebase
 from services.sim_env.rollout.control import ControlState, ControlView
 from services.sim_env.rollout.episode import EpisodeRun
-from services.sim_env.rollout.execute import Decision, Mode, execute
+from services.sim_env.rollout.execute import ChunkPlan, Decision, Mode, execute
 from services.sim_env.rollout.link import Link
 from services.sim_env.rollout.operator import EdgeOperatorAPI, ReleaseOutcome, SimOperator
+from services.sim_env.rollout.pacing import Pace
 from services.sim_env.rollout.policy import PolicyLink
 from services.sim_env.rollout.recorder import EpisodeRecorder
 from services.sim_env.rollout.transitions import DecisionStart
@@ -66,6 +70,8 @@ class EnvSlot:
         self.control: ControlState | None = None
         self.policy: PolicyLink | None = None
         self.operator: SimOperator | None = None
+        self.ahead: AskAhead | None = None
+        self.pace = Pace(settings.control_hz, stop)
         self.error: BaseException | None = None
         self._answer: tuple[tuple[str, int], ActResponse] | None = None
         self.versions: tuple[int, int | None] | None = None
@@ -104,6 +110,8 @@ class EnvSlot:
             stop=self.stop, timeout_s=cfg.act_timeout_s, retry_for_s=cfg.act_retry_s,
             adapter_retry_s=cfg.adapter_retry_s, noise_scale=cfg.noise_scale,
         )  # fmt: skip
+        if cfg.execution != "sync":
+            self.ahead = AskAhead(self.policy, cfg.execution, self.env_id)
         if cfg.operator.enabled:
             token = cfg.secrets.operator_token
             api = EdgeOperatorAPI(
@@ -126,7 +134,13 @@ class EnvSlot:
         finally:
             self.ready.set()
             self.done.set()
-            for closable in (self.policy, self.operator.api if self.operator else None, getattr(self, "env", None)):
+            closables = (
+                self.ahead,
+                self.policy,
+                self.operator.api if self.operator else None,
+                getattr(self, "env", None),
+            )
+            for closable in closables:
                 if closable is not None:
                     closable.close()
 
@@ -160,10 +174,13 @@ class EnvSlot:
                 mode = self._ready(run)
                 if mode is None:
                     break
-                response = self._act(run)
+                answer = self._answer_ahead(run, mode)
+                response = answer.response if answer is not None else self._act(run)
                 if response is None:
                     break
-                decision = self._decide(run, mode, response, self._start(run, response, mode != "policy"))
+                start = self._start(run, response, mode != "policy", answer)
+                plan = self._plan(run, response, answer) if mode == "policy" and self.ahead is not None else None
+                decision = self._decide(run, mode, response, start, plan)
                 if decision is not None and decision.end:
                     end = decision.end
                     break
@@ -177,24 +194,70 @@ class EnvSlot:
         if self._answer is not None and self._answer[0] == at:
             return self._answer[1]
         assert self.policy is not None
-        response = self.policy.act(
-            embodiment=self.cfg.embodiment, instruction=str(env.last_obs["instruction"]),
-            state=env.last_obs["state"], views={v: env.last_obs[v] for v in env.embodiment.views},
-            episode_id=run.episode_id, step=run.decisions,
-        )  # fmt: skip
+        response = self.policy.act(**self._request(run))
         if response is not None:
             self._answer = (at, response)
         return response
 
-    def _start(self, run: EpisodeRun, response: ActResponse, taken_over: bool) -> DecisionStart:
+    def _request(self, run: EpisodeRun) -> dict[str, Any]:
+        """The fields of a request for the observation now (with the head camera when asking ahead, whose
+        world-frame answer a chunk taken over mid-way is executed from)."""
+        env = self.env
+        obs, info = env.last_obs, env.last_info
+        assert obs is not None and info is not None
+        fields: dict[str, Any] = {
+            "embodiment": self.cfg.embodiment, "instruction": str(obs["instruction"]), "state": obs["state"],
+            "views": {v: obs[v] for v in env.embodiment.views}, "episode_id": run.episode_id, "step": run.decisions,
+        }  # fmt: skip
+        if self.ahead is not None:
+            fields["camera_world"] = np.asarray(info["cam_world"]["head"], dtype=np.float64)
+        return fields
+
+    def _answer_ahead(self, run: EpisodeRun, mode: Mode) -> Answer | None:
+        """The answer asked for while the last chunk ran, if the policy goes on; a takeover makes it stale."""
+        if self.ahead is None:
+            return None
+        if mode != "policy":
+            self.ahead.discard()
+            return None
+        return self.ahead.take(self.env, run.episode_id)
+
+    def _plan(self, run: EpisodeRun, response: ActResponse, answer: Answer | None) -> ChunkPlan:
+        """The next policy decision when asking ahead: the answer from its delay on, the next request
+        `request_lead` steps before the K-th."""
+        assert self.ahead is not None and response.native_world is not None
+        ahead, cfg = self.ahead, self.cfg
+        delay = 0 if answer is None else min(answer.delay, len(response.native_world) - 1)
+        rows = np.asarray(response.native_world, dtype=np.float64)[delay:]
+        version = response.model_version
+        return ChunkPlan(
+            rows_world=rows,
+            # a late answer leaves fewer rows: ask before the last at the latest, or the env would stop
+            ask_at=min(cfg.chunk_steps - cfg.request_lead, len(rows) - 1),
+            switch_after=cfg.chunk_steps,
+            ask=lambda rest: ahead.send(self.env, run.episode_id, rest, version, self._request(run)),
+            arrived=ahead.arrived,
+        )
+
+    def _start(
+        self, run: EpisodeRun, response: ActResponse, taken_over: bool, answer: Answer | None = None
+    ) -> DecisionStart:
         """The decision's start; it completes the previous decision's transition, which goes out now.
         `taken_over`: an operator drives from here, so a previous decision of the policy's gets the
-        takeover penalty."""
+        takeover penalty. An `answer` asked for ahead is executed from its delay on: its reference chunk is
+        rebased onto the state now and starts there (held at its last step to keep H rows)."""
         env = self.env
+        reference = np.asarray(response.base_canonical or response.canonical, dtype=np.float32)
+        state = np.asarray(env.last_obs["state"], dtype=np.float32)
+        if answer is not None:
+            cam = np.asarray(env.last_info["cam_world"]["head"], dtype=np.float64)
+            rebased = rebase(env.embodiment, reference, answer.asked_state, state.astype(np.float64), cam)
+            shift = min(answer.delay, len(rebased) - 1)
+            reference = np.concatenate([rebased[shift:], np.repeat(rebased[-1:], shift, 0)])
         start = DecisionStart(
-            state=np.asarray(env.last_obs["state"], dtype=np.float32),
+            state=state,
             embedding=np.asarray(response.embedding or [], dtype=np.float32),
-            reference_action=np.asarray(response.base_canonical or response.canonical, dtype=np.float32),
+            reference_action=reference,
             phase=current_phase(env),
         )
         previous = run.queue.complete(start)
@@ -209,8 +272,10 @@ class EnvSlot:
         if run.queue.pending is not None and (response := self._act(run)) is not None:
             self._start(run, response, taken_over)
 
-    def _decide(self, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart) -> Decision | None:
-        decision = execute(self, run, mode, response, start)
+    def _decide(
+        self, run: EpisodeRun, mode: Mode, response: ActResponse, start: DecisionStart, plan: ChunkPlan | None
+    ) -> Decision | None:
+        decision = execute(self, run, mode, response, start, plan=plan)
         if decision is None:  # stopped before a single step: nothing happened, ask again
             return None
         t = decision.transition
@@ -241,6 +306,8 @@ class EnvSlot:
         success = complete and bool(info["success"])
         if not complete:
             run.queue.drop()
+        if self.ahead is not None:
+            self.ahead.discard()
         summary = self._summary(
             run.episode_id, run.seed, run.recording, run.started_at, steps=run.recorder.num_steps,
             complete=complete, success=success, task_score=float(info["task_score"]),

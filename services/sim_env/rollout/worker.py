@@ -125,6 +125,8 @@ class RolloutWorker:
                 total.update({f"operator_{k}": v for k, v in slot.operator.api.counts.items()})
             if slot.control is not None:
                 total.update({f"control_{k}": v for k, v in slot.control.counts.items()})
+            if slot.ahead is not None:
+                total.update({f"ahead_{k}": v for k, v in slot.ahead.counts.items()})
         total.update(self.counts)
         if self.link is not None:
             total.update({f"zenoh_{k}": v for k, v in self.link.counts.items()})
