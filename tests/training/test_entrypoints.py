@@ -3,6 +3,7 @@ outer loop's finetune/evaluate adapters."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -18,7 +19,7 @@ from services.central_learner.training.recipe import RecipeError
 from services.central_learner.update import weights_digest
 from shared.evaluation.outer import HarnessEvaluate
 from shared.recording import episode_files
-from shared.vlwa import VLWAPolicy
+from shared.vlwa import PolicyRequest, VLWAPolicy
 from shared.wire.schemas.manifest import DataSummary
 from tests.training.conftest import S, tiny_recipe, write_recipe
 
@@ -70,6 +71,25 @@ def test_stage3_refuses_a_model_setting_stage2_was_not_trained_with(trained: Pat
     assert not (tmp_path / "stage3" / "init").exists()
     train.main([*args, "--set", "stage3.optim.steps=1"])  # a stage (not model) setting is stage 3's own
     assert json.loads((tmp_path / "stage3" / "manifest.json").read_text())["steps"] == 1
+
+
+def test_stage3_can_train_with_real_time_chunking_prefixes(trained: Path, tmp_path: Path) -> None:
+    """Training-time RTC is a stage setting: the network is stage 2's, the saved policy serves prefixes by holding
+    them (no guidance)."""
+    for stage in ("stage1", "stage2"):
+        shutil.copytree(trained / stage, tmp_path / stage)
+    train.main([
+        "stage3", "--config", str(trained.parent / "tiny.yaml"), "--out", str(tmp_path), "--no-progress",
+        "--set", "stage3.train_prefix={max_delay: 2, prob: 1.0}",
+    ])  # fmt: skip
+    assert VLWAPolicy.load(tmp_path / "stage3" / "init").config.expert.train_prefix_delay == 0
+    policy = VLWAPolicy.load(tmp_path / "stage3" / "policy")
+    assert (policy.config.expert.train_prefix_delay, policy.config.expert.train_prefix_prob) == (2, 1.0)
+    view, state = np.zeros((S, S, 3), np.uint8), np.zeros(14)
+    request = PolicyRequest({"head": view, "right": view}, "put the red cube in the bin", state, "arm7")
+    previous = policy.act_batch([request])[0].native
+    held = policy.act_batch([dataclasses.replace(request, prefix=previous[1:], delay=2)])[0]
+    assert np.array_equal(held.native[:2], previous[1:3])
 
 
 def test_a_rerun_stage1_keeps_its_components_seconds(trained: Path) -> None:

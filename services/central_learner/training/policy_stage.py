@@ -35,6 +35,7 @@ from services.central_learner.training.recipe import (
     PolicyStageRecipe,
     Recipe,
     RecipeError,
+    TrainPrefix,
     model_configs,
 )
 from services.central_learner.training.stage1 import TEXT_TOKENIZER
@@ -111,6 +112,16 @@ def _initial_policy(recipe: Recipe, stage: Stage, run_dir: Path, data: Collected
     return fresh_policy(config, data, wm=wm, seed=recipe.seed, version=f"{recipe.name}/{stage}-init", text=text)
 
 
+def condition_on_prefixes(policy: VLWAPolicy, prefix: TrainPrefix) -> None:
+    """From here on the expert trains with clean prefixes, and the saved policy serves prefixes that way.
+    A stage setting, not a model one: the network is the same, only what it is trained (and asked) to do."""
+    expert = dataclasses.replace(
+        policy.config.expert, train_prefix_delay=prefix.max_delay, train_prefix_prob=prefix.prob
+    )
+    policy.config = dataclasses.replace(policy.config, expert=expert)
+    policy.model.expert.config = expert
+
+
 def _check_same_model(config: PolicyConfig, start: Path) -> None:
     """A stage continues the network in `start` (its own init or the stage-2 policy), so a model setting that
     differs from it would be silently ignored: refuse, naming every such field."""
@@ -155,6 +166,8 @@ def run_policy_stage(recipe: Recipe, stage: Stage, run_dir: Path, progress: bool
     else:
         policy = _initial_policy(recipe, stage, run_dir, data)
         policy.save(init_dir)
+    if cfg.train_prefix is not None:
+        condition_on_prefixes(policy, cfg.train_prefix)
     parent_version = policy.info.version
     digest = data_hash(recipe.data, refs)
     summary_data = {**data.summary(), "dataset_hash": digest}

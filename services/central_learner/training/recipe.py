@@ -110,6 +110,14 @@ class Photometric(_Frozen):
         return not (self.brightness or self.contrast or self.color)
 
 
+class TrainPrefix(_Frozen):
+    """Training-time real-time chunking (Black et al. 2025): chunks whose first steps are given clean, as a
+    request's prefix will be; the policy this stage saves then serves prefixes by holding them, unguided."""
+
+    max_delay: int = Field(4, ge=1, description="a prefix is 1..max_delay steps (the delays the robot will see)")
+    prob: float = Field(0.5, gt=0, le=1, description="share of training chunks that get a prefix")
+
+
 class PolicyStageRecipe(_Frozen):
     data: Selection
     optim: OptimConfig
@@ -119,6 +127,7 @@ class PolicyStageRecipe(_Frozen):
     fast_fraction: float = Field(
         1.0, ge=0, le=1, description="chunk samples that keep their FAST target (the FAST head costs ~1/3 of a step)"
     )
+    train_prefix: TrainPrefix | None = Field(None, description="training-time real-time chunking (off: null)")
 
 
 class ModelRecipe(_Frozen):
