@@ -35,8 +35,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
+from act_common import answers
 from tqdm import tqdm
 
 from deploy.zenoh_router import open_router
@@ -51,13 +51,6 @@ from shared.testing.wire_delay import WireDelay
 from shared.wire.inference_client import InferenceClient
 
 KEY = "rtc-benchmark-key"
-
-
-def _answers(url: str) -> bool:
-    try:
-        return httpx.get(url, timeout=2).status_code == 200
-    except httpx.TransportError:
-        return False
 
 
 @contextmanager
@@ -81,7 +74,7 @@ def served(checkpoint: Path, torch_threads: int) -> Iterator[int]:
         )
         try:
             service.start()
-            service.wait_until(lambda: _answers(f"http://127.0.0.1:{port}/readyz"), timeout_s=180, what="ready")
+            service.wait_until(lambda: answers(f"http://127.0.0.1:{port}/readyz"), timeout_s=180, what="ready")
             yield port
         finally:
             service.stop()
@@ -172,6 +165,15 @@ def verdicts(cells: dict[str, dict[str, dict[str, Any]]], remaining_s: float) ->
     out.append(
         f"RTC's boundary jumps below naive async's at every delay (median and p95): {'yes' if smoother else 'NO'}"
     )
+    trained, own_sync = cells.get("rtc (training-time)"), cells.get("sync (training-time)")
+    if trained and own_sync:
+        for d in (d for d in ("200", "300") if d in trained and d in rtc):
+            out.append(
+                f"at {d} ms, training-time RTC {trained[d]['success'] * 100:.1f} (its own sync at 0 ms: "
+                f"{own_sync['0']['success'] * 100:.1f}) against inference-time RTC {rtc[d]['success'] * 100:.1f}; "
+                f"position jump p95 {trained[d]['jump_mm_p95']:.1f} against {rtc[d]['jump_mm_p95']:.1f} mm, "
+                f"latency p50 {trained[d]['latency_ms_p50']:.0f} against {rtc[d]['latency_ms_p50']:.0f} ms"
+            )
     return out
 
 
@@ -237,28 +239,37 @@ def main() -> None:
     ap.add_argument("--execute-steps", type=int, default=8, help="actions of each chunk before the next takes over")
     ap.add_argument("--workers", type=int, default=4, help="episodes run side by side (threads)")
     ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument(
+        "--trained-rtc", type=Path, default=None,
+        help="also a policy trained with training-time RTC (stage3.train_prefix): its sync and RTC rows",
+    )  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("docs/results/rtc.md"))
     args = ap.parse_args()
 
     seeds = eval_seeds(args.seeds)
-    cells: dict[str, dict[str, dict[str, Any]]] = {e: {} for e in args.executions}
+    grids = [(args.checkpoint, "", tuple(args.executions))]
+    if args.trained_rtc is not None:
+        grids.append((args.trained_rtc, " (training-time)", ("sync", "rtc")))
+    cells: dict[str, dict[str, dict[str, Any]]] = {}
     load_before = os.getloadavg()
     t0 = time.perf_counter()
-    with served(args.checkpoint, args.torch_threads) as port, WireDelay(port) as wire:
-        bar = tqdm(total=len(args.delays) * len(args.executions) * len(seeds), desc="episodes", unit="ep")
-        horizons: set[int] = set()
-        try:
-            for delay in args.delays:
-                wire.delay_s = delay / 1000
-                for execution in args.executions:
-                    config = RealTimeConfig(execution, execute_steps=args.execute_steps)
-                    trials = run_cell(wire.url, args.task, args.split, seeds, config, workers=args.workers, bar=bar)
-                    horizons.update(t.horizon for t in trials)
-                    cell = summarise(trials, delay)
-                    cells[execution][f"{delay:g}"] = cell
-                    bar.set_postfix_str(f"{execution}@{delay:g}ms {cell['success'] * 100:.0f}%")
-        finally:
-            bar.close()
+    total = sum(len(executions) for _, _, executions in grids) * len(args.delays) * len(seeds)
+    bar = tqdm(total=total, desc="episodes", unit="ep")
+    horizons: set[int] = set()
+    try:
+        for checkpoint, label, executions in grids:
+            with served(checkpoint, args.torch_threads) as port, WireDelay(port) as wire:
+                for delay in args.delays:
+                    wire.delay_s = delay / 1000
+                    for execution in executions:
+                        config = RealTimeConfig(execution, execute_steps=args.execute_steps)
+                        trials = run_cell(wire.url, args.task, args.split, seeds, config, workers=args.workers, bar=bar)
+                        horizons.update(t.horizon for t in trials)
+                        cell = summarise(trials, delay)
+                        cells.setdefault(execution + label, {})[f"{delay:g}"] = cell
+                        bar.set_postfix_str(f"{execution}{label}@{delay:g}ms {cell['success'] * 100:.0f}%")
+    finally:
+        bar.close()
     elapsed = time.perf_counter() - t0
     env = make_env("arm7", args.task, args.split)
     dt = env.control_dt
@@ -270,7 +281,8 @@ def main() -> None:
         "# Real-time chunking over the network",
         "",
         f"Command: `.venv/bin/python benchmarks/rtc.py --checkpoint {args.checkpoint} --seeds {args.seeds} "
-        f"--task {args.task} --execute-steps {args.execute_steps} --workers {args.workers}`",
+        f"--task {args.task} --execute-steps {args.execute_steps} --workers {args.workers}"
+        + (f" --trained-rtc {args.trained_rtc}`" if args.trained_rtc else "`"),
         "",
         f"Task {args.task} on split {args.split}, {args.seeds} variation seeds per cell (the same seeds in every "
         f"cell), control at {1 / dt:.0f} Hz, horizon {horizon}, {args.execute_steps} actions per chunk; the delay is "

@@ -3,7 +3,8 @@
 Defaults are sized for the 2-core CPU this project trains on (width 128, 2-3 layers, 16 tokens per
 64x64 view). `to_dict` / `from_dict` give the JSON form stored in checkpoint manifests; `from_dict`
 rejects unknown or missing fields by name so an old manifest fails loudly instead of loading a
-silently different model.
+silently different model. The one exception: a field marked `ADDITIVE` (one whose default is what every
+model saved before it did) may be missing, and takes its default.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
 ActionSpaceName = Literal["canonical", "padded"]
+
+ADDITIVE = {"additive": True}
+"""Field metadata: checkpoints saved before this field existed load with its default (`from_dict`)."""
 
 
 TAU_SCHEDULES = ("uniform", "noise_heavy")
@@ -241,13 +245,13 @@ class ExpertConfig:
     the second-to-last block, with no final norm, so their scale is the world model's, not U_t's (which
     the VLM normalises). Measured on the medium recipe: D_t's RMS 1.87 against U_t's 1.00, and alone it
     changed little (seen PnP-Easy 67.5 against 66.25)."""
-    train_prefix_delay: int = 0
+    train_prefix_delay: int = field(default=0, metadata=ADDITIVE)
     """Training-time real-time chunking (Black et al. 2025, "Training-Time Action Conditioning"): with
     probability `train_prefix_prob` a training chunk's first d ~ U{1..train_prefix_delay} steps are given
     clean (flow time 1) and left out of the loss, so the expert learns to continue a committed prefix. A
     request's real-time-chunking prefix is then imposed the same way (its `delay` steps held, no guidance,
     no gradients) instead of inpainted. 0: off (requests with a prefix are inpainted with guidance)."""
-    train_prefix_prob: float = 0.5
+    train_prefix_prob: float = field(default=0.5, metadata=ADDITIVE)
 
     def __post_init__(self) -> None:
         _check_tau_schedule("expert", self.tau_schedule)
@@ -317,15 +321,18 @@ def differences(a: Any, b: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
 
 
 def from_dict(cls: type[C], data: dict[str, Any]) -> C:
-    """Inverse of `to_dict`; unknown or missing fields raise ValueError naming them."""
+    """Inverse of `to_dict`; unknown or missing fields raise ValueError naming them, except that an `ADDITIVE`
+    field may be missing (a checkpoint saved before it existed) and then takes its default."""
     if not isinstance(data, dict):
         raise ValueError(f"{cls.__name__}: expected an object, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown, missing = set(data) - names, names - set(data)
+    fields = dataclasses.fields(cls)  # type: ignore[arg-type]
+    names = {f.name for f in fields}
+    additive = {f.name for f in fields if f.metadata.get("additive")}
+    unknown, missing = set(data) - names, names - set(data) - additive
     if unknown or missing:
         raise ValueError(f"{cls.__name__}: unknown fields {sorted(unknown)}, missing fields {sorted(missing)}")
-    kwargs = {name: _convert(hints[name], data[name], f"{cls.__name__}.{name}") for name in names}
+    kwargs = {name: _convert(hints[name], data[name], f"{cls.__name__}.{name}") for name in names & set(data)}
     return cls(**kwargs)
 
 

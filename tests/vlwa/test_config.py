@@ -35,6 +35,9 @@ def test_frozen_and_strict() -> None:
     with pytest.raises(ValueError, match="missing fields \\['layers'\\]"):
         from_dict(PolicyConfig, data)
     data = to_dict(cfg)
+    del data["expert"]["train_prefix_delay"], data["expert"]["train_prefix_prob"]  # saved before they existed
+    assert from_dict(PolicyConfig, data) == cfg
+    data = to_dict(cfg)
     data["action_space"] = "native"
     with pytest.raises(ValueError, match="action_space"):
         from_dict(PolicyConfig, data)

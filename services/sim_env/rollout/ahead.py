@@ -26,7 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.sim_env.rollout.policy import PolicyLink
-from shared.core.chunks import canonicalize_chunk, decanonicalize_chunk
+from services.sim_env.rollout.transitions import canonical_of_native
+from shared.core.chunks import decanonicalize_chunk
 from shared.core.embodiments import Embodiment
 from shared.core.geometry import matrix_to_pose6, pose6_to_matrix, se3_inverse
 from shared.core.realtime import DelayEstimate, Execution
@@ -51,9 +52,7 @@ def to_camera(emb: Embodiment, rows_world: F64, cam_world: F64) -> F64:
 def rebase(emb: Embodiment, canonical: F64, asked: F64, now: F64, cam_world: F64) -> NDArray[np.float32]:
     """A canonical chunk relative to the state it was asked from -> relative to the state `now` (same camera)."""
     native = decanonicalize_chunk(emb, canonical, asked)
-    cams = np.repeat(np.asarray(cam_world)[None], len(native), 0)
-    canon, _ = canonicalize_chunk(emb, native, now, cam_world, cams)
-    return canon.astype(np.float32)
+    return canonical_of_native(emb, native, now, cam_world, np.repeat(np.asarray(cam_world)[None], len(native), 0))
 
 
 @dataclass(frozen=True)
