@@ -40,6 +40,7 @@ format: $(STAMP)
 # stage1.py trains (see docs/training.md), policy_train_step.py reads a recipe's episodes (`train data` first);
 # run them with `make bench BENCHES='$(DATA_BENCHES)'`. The experiments (experiments/README.md) take a trained
 # checkpoint (`make up` leaves one in var/checkpoints/starter), and `make experiment` runs the RL comparison.
+# benchmarks/rtc.py (real-time chunking under wire delay) takes a trained checkpoint too: --checkpoint DIR.
 BENCHES ?= policy_forward sim_throughput curation_screen act_latency act_load weight_sync rollout_recovery
 DATA_BENCHES ?= stage1 policy_train_step
 

@@ -184,19 +184,20 @@ def plot(cells: dict[str, dict[str, dict[str, Any]]], out: Path, title: str) -> 
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.8))
-    for execution, by_delay in cells.items():
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (execution, by_delay) in enumerate(cells.items()):
+        c = colours[k % len(colours)]
         delays = [float(d) for d in by_delay]
         rows = list(by_delay.values())
         axes[0].errorbar(
             delays, [r["success"] * 100 for r in rows],
             yerr=np.array([[(r["success"] - r["ci95"][0]) * 100, (r["ci95"][1] - r["success"]) * 100] for r in rows]).T,
-            marker="o", capsize=3, label=execution,
+            marker="o", capsize=3, color=c, label=execution,
         )  # fmt: skip
-        axes[1].plot(delays, [r["wait_ms_per_boundary"] for r in rows], marker="o", label=execution)
-        axes[2].plot(delays, [r["jump_mm_p95"] for r in rows], marker="o", label=f"{execution} p95")
-        axes[2].plot(delays, [r["jump_mm_p50"] for r in rows], marker=".", ls="--", label=f"{execution} p50")
-        axes[3].plot(delays, [r["vjump_mm_s_p95"] for r in rows], marker="o", label=f"{execution} p95")
-        axes[3].plot(delays, [r["vjump_mm_s_p50"] for r in rows], marker=".", ls="--", label=f"{execution} p50")
+        axes[1].plot(delays, [r["wait_ms_per_boundary"] for r in rows], marker="o", color=c, label=execution)
+        for ax, key in ((axes[2], "jump_mm"), (axes[3], "vjump_mm_s")):
+            ax.plot(delays, [r[f"{key}_p95"] for r in rows], marker="o", color=c, label=f"{execution} p95")
+            ax.plot(delays, [r[f"{key}_p50"] for r in rows], marker=".", ls="--", color=c, label=f"{execution} p50")
     labels = ("success (%)", "waiting per boundary (ms)", "position jump at boundaries (mm)", "velocity jump (mm/s)")
     for ax, label in zip(axes, labels, strict=True):
         ax.set_xlabel("injected delay (ms)")
@@ -290,6 +291,12 @@ def main() -> None:
         f"cores, load average {load_before[0]:.2f} at the start; {elapsed / 60:.1f} minutes.",
         "",
         *table(cells),
+        "",
+        "Wait: time the robot stood still for a chunk (the episode's first excluded), per episode and per chunk "
+        "boundary. Steps in flight: control steps a request was out (latency / 100 ms, rounded up). Jumps: at each "
+        "boundary, the step in commanded end-effector position from the old chunk's last executed target to the new "
+        "chunk's first, and the change in commanded velocity there. Sync's rows do not depend on the delay except "
+        "its waits: its robot stands still and then runs the same chunks.",
         "",
         "Against the issue's targets:",
         "",

@@ -235,7 +235,10 @@ class EnvSlot:
             # a late answer leaves fewer rows: ask before the last at the latest, or the env would stop
             ask_at=min(cfg.chunk_steps - cfg.request_lead, len(rows) - 1),
             switch_after=cfg.chunk_steps,
-            ask=lambda rest: ahead.send(self.env, run.episode_id, rest, version, self._request(run)),
+            # the answer is the next decision's
+            ask=lambda rest: ahead.send(
+                self.env, run.episode_id, rest, version, {**self._request(run), "step": run.decisions + 1}
+            ),
             arrived=ahead.arrived,
         )
 
