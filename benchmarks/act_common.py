@@ -100,9 +100,9 @@ class ActWorld:
 
     def __enter__(self) -> ActWorld:
         self.weights.start()
-        self.weights.wait_until(lambda: answers(f"{self.weights_url}/healthz"), timeout_s=180, what="healthy")
+        self.weights.wait_until(lambda: _answers(f"{self.weights_url}/healthz"), timeout_s=180, what="healthy")
         self.service.start()
-        self.service.wait_until(lambda: answers(f"{self.url}/readyz"), timeout_s=180, what="ready")
+        self.service.wait_until(lambda: _answers(f"{self.url}/readyz"), timeout_s=180, what="ready")
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
@@ -135,7 +135,7 @@ class ActWorld:
         return httpx.get(f"{self.url}/version", timeout=10).json()["model_version"]
 
 
-def answers(url: str) -> bool:
+def _answers(url: str) -> bool:
     try:
         return httpx.get(url, timeout=2).status_code == 200
     except httpx.TransportError:

@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from act_common import answers
 from tqdm import tqdm
 
 from deploy.zenoh_router import open_router
@@ -45,12 +44,10 @@ from shared.evaluation.realtime import RealTimeConfig, RealTimeTrial, run_realti
 from shared.evaluation.remote import eval_seeds
 from shared.evaluation.scoring import wilson
 from shared.runtime.ports import free_port
-from shared.runtime.processes import ServiceProcess
 from shared.sim import make_env
+from shared.testing.stack import start_inference
 from shared.testing.wire_delay import WireDelay
 from shared.wire.inference_client import InferenceClient
-
-KEY = "rtc-benchmark-key"
 
 
 @contextmanager
@@ -60,21 +57,13 @@ def served(checkpoint: Path, torch_threads: int) -> Iterator[int]:
     port = free_port()
     router = open_router([endpoint])
     with tempfile.TemporaryDirectory(prefix="rtc-bench-") as tmp:
-        service = ServiceProcess(
-            "services.inference",
-            env={
-                "TANDEM_MANIFEST_KEY": KEY,
-                "TANDEM_ZENOH_CONNECT": json.dumps([endpoint]),
-                "TANDEM_INFERENCE_PORT": str(port),
-                "TANDEM_INFERENCE_CHECKPOINT": str(checkpoint.resolve()),
-                "TANDEM_INFERENCE_TORCH_THREADS": str(torch_threads),
-                "TANDEM_INFERENCE_LOG_LEVEL": "WARNING",
-            },
-            log_path=Path(tmp) / "inference.log",
-        )
+        env = {
+            "TANDEM_INFERENCE_CHECKPOINT": str(checkpoint.resolve()),
+            "TANDEM_INFERENCE_TORCH_THREADS": str(torch_threads),
+            "TANDEM_INFERENCE_LOG_LEVEL": "WARNING",
+        }
+        service = start_inference(endpoint, port, Path(tmp), timeout_s=180, env=env)
         try:
-            service.start()
-            service.wait_until(lambda: answers(f"http://127.0.0.1:{port}/readyz"), timeout_s=180, what="ready")
             yield port
         finally:
             service.stop()

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from services.inference.frames import native_to_world
+from shared.core.chunks import move_poses
 from shared.core.embodiments import get_embodiment
 from shared.vlwa import ActResult, PolicyRequest, VLWAPolicy
 from shared.vlwa.inference import freeze_prefix
@@ -168,7 +168,7 @@ def _outcome(
         native = freeze_prefix(served.policy.action_space.native(emb, canonical, job.request.state), job.request)
     else:
         native = result.native
-    world = None if job.camera_world is None else native_to_world(emb, native, job.camera_world)
+    world = None if job.camera_world is None else move_poses(emb, native, job.camera_world)
     # Never hand a robot NaN: refuse the request instead (with the state named as the likely cause).
     if not all(np.isfinite(a).all() for a in (native, canonical) + (() if world is None else (world,))):
         return NonFiniteOutputError("the policy produced non-finite actions (state values out of range?)")

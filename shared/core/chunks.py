@@ -84,3 +84,15 @@ def decanonicalize_chunks(embodiment: Embodiment, canonical: ArrayLike, states: 
         sl = embodiment.native_slices[slot]
         native[:, :, sl] = matrix_to_pose6(from_chunk_relative(native[:, :, sl], pose6_to_matrix(states[:, sl])))
     return native
+
+
+def move_poses(embodiment: Embodiment, native: ArrayLike, transform: ArrayLike) -> NDArray[np.float64]:
+    """(H, d_e) native rows with every ee pose premultiplied by the rigid `transform`: world_T_cam takes poses in
+    that camera's frame to the world, its inverse takes world poses into the camera's frame. Joints, grippers
+    and fingertips (wrist frame) stay as they are."""
+    out = np.array(native, dtype=np.float64)
+    T = np.asarray(transform, dtype=np.float64)
+    for slot in embodiment.pose_slots():
+        sl = embodiment.native_slices[slot]
+        out[:, sl] = matrix_to_pose6(T @ pose6_to_matrix(out[:, sl]))
+    return out

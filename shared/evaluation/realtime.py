@@ -27,9 +27,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.core.geometry import matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.core.chunks import move_poses
+from shared.core.geometry import pose6_to_matrix, se3_inverse
 from shared.core.realtime import DelayEstimate, Execution, boundary_jumps, steps_in_flight, trigger_index
 from shared.evaluation.scoring import TrialResult
+from shared.evaluation.trials import trial_result
 from shared.sim import TandemEnv
 from shared.wire.inference_client import InferenceClient
 from shared.wire.schemas.act import ActResponse
@@ -83,12 +85,7 @@ class _Robot:
 
     def in_camera(self, rows_world: NDArray[np.float64]) -> NDArray[np.float64]:
         """World-frame native rows -> the current head-camera frame (what the env and a request take)."""
-        cam_inv = se3_inverse(self.camera())
-        out = rows_world.copy()
-        for slot in self.emb.pose_slots():
-            sl = self.emb.native_slices[slot]
-            out[:, sl] = matrix_to_pose6(cam_inv @ pose6_to_matrix(rows_world[:, sl]))
-        return out
+        return move_poses(self.emb, rows_world, se3_inverse(self.camera()))
 
     def step(self, row_world: NDArray[np.float64]) -> None:
         self.commands.append(pose6_to_matrix(row_world[self.pose])[:3, 3])
@@ -101,7 +98,7 @@ def run_realtime_trial(env: TandemEnv, client: InferenceClient, seed: int, confi
     (seed, request), so the first chunk of a seed is the same in every execution."""
     env.reset(options={"variation_seed": seed})
     robot = _Robot(env)
-    trial = RealTimeTrial(result=_result(env, seed))
+    trial = RealTimeTrial(result=trial_result(env, seed, 0))
     dt = env.control_dt
     estimate = DelayEstimate(config.delay_window)
     boundaries: list[int] = []
@@ -168,17 +165,6 @@ def run_realtime_trial(env: TandemEnv, client: InferenceClient, seed: int, confi
         chunk = np.asarray(response.native_world, dtype=np.float64)
         index = min(flight, len(chunk) - 1)
         boundaries.append(len(robot.commands))
-    trial.result = _result(env, seed)
+    trial.result = trial_result(env, seed, env.steps)
     trial.jumps = boundary_jumps(np.asarray(robot.commands).reshape(-1, 3), boundaries, dt)
     return trial
-
-
-def _result(env: TandemEnv, seed: int) -> TrialResult:
-    info = env.last_info
-    assert info is not None
-    spec = env.task
-    return TrialResult(
-        task=spec.name, category=spec.category, split=env.split.name, seed=seed,
-        score=float(info["task_score"]), success=bool(info["success"]), steps=env.steps,
-        subtasks_done=tuple(bool(x) for x in info["subtasks_done"]),
-    )  # fmt: skip

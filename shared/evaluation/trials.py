@@ -157,8 +157,15 @@ def run_trial(env: TandemEnv, controller: Controller, seed: int, chunk_steps: in
         last = played[-1]
         obs, info = last.obs, last.info
         done = last.terminated or last.truncated
+    return Trial(trial_result(env, seed, steps), frames)
+
+
+def trial_result(env: TandemEnv, seed: int, steps: int) -> TrialResult:
+    """How the episode of `env` on variation `seed` stands after `steps` steps."""
+    info = env.last_info
+    assert info is not None
     spec = env.task
-    result = TrialResult(
+    return TrialResult(
         task=spec.name,
         category=spec.category,
         split=env.split.name,
@@ -168,4 +175,3 @@ def run_trial(env: TandemEnv, controller: Controller, seed: int, chunk_steps: in
         steps=steps,
         subtasks_done=tuple(bool(x) for x in info["subtasks_done"]),
     )
-    return Trial(result, frames)

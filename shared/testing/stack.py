@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import httpx
@@ -14,13 +15,20 @@ MANIFEST_KEY = "test-manifest-key"
 
 
 def start_inference(
-    endpoint: str, port: int, log_dir: Path, cwd: Path | None = None, timeout_s: float = 90.0
+    endpoint: str,
+    port: int,
+    log_dir: Path,
+    cwd: Path | None = None,
+    *,
+    timeout_s: float = 90.0,
+    env: Mapping[str, str] | None = None,
 ) -> ServiceProcess:
-    """`python -m services.inference` (random init, version 0) on `port`, once /readyz answers 200."""
+    """`python -m services.inference` on `port` (random init, version 0, unless `env` names a
+    ``TANDEM_INFERENCE_CHECKPOINT``), once /readyz answers 200."""
     proc = ServiceProcess(
         "services.inference",
         ["--port", str(port), "--startup-wait-s", "0", "--heartbeat-interval-s", "1", "--weights-resync-s", "null"],
-        env={"TANDEM_MANIFEST_KEY": MANIFEST_KEY, "TANDEM_ZENOH_CONNECT": json.dumps([endpoint])},
+        env={"TANDEM_MANIFEST_KEY": MANIFEST_KEY, "TANDEM_ZENOH_CONNECT": json.dumps([endpoint]), **(env or {})},
         log_path=log_dir / f"inference-{port}.log",
         cwd=cwd,
     ).start()

@@ -27,9 +27,9 @@ from numpy.typing import NDArray
 
 from services.sim_env.rollout.policy import PolicyLink
 from services.sim_env.rollout.transitions import canonical_of_native
-from shared.core.chunks import decanonicalize_chunk
+from shared.core.chunks import decanonicalize_chunk, move_poses
 from shared.core.embodiments import Embodiment
-from shared.core.geometry import matrix_to_pose6, pose6_to_matrix, se3_inverse
+from shared.core.geometry import se3_inverse
 from shared.core.realtime import DelayEstimate, Execution
 from shared.sim.env import TandemEnv
 from shared.wire.schemas.act import ActResponse
@@ -37,16 +37,6 @@ from shared.wire.schemas.act import ActResponse
 log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
-
-
-def to_camera(emb: Embodiment, rows_world: F64, cam_world: F64) -> F64:
-    """Native rows with world-frame ee targets -> the same rows in the camera frame `cam_world`."""
-    cam_inv = se3_inverse(cam_world)
-    out = np.array(rows_world, dtype=np.float64)
-    for slot in emb.pose_slots():
-        sl = emb.native_slices[slot]
-        out[:, sl] = matrix_to_pose6(cam_inv @ pose6_to_matrix(out[:, sl]))
-    return out
 
 
 def rebase(emb: Embodiment, canonical: F64, asked: F64, now: F64, cam_world: F64) -> NDArray[np.float32]:
@@ -105,7 +95,7 @@ class AskAhead:
         cam = np.asarray(info["cam_world"]["head"], dtype=np.float64)
         fields = {**request, "camera_world": cam}
         if self.execution == "rtc" and len(rest_world):
-            prefix = to_camera(env.embodiment, rest_world, cam)
+            prefix = move_poses(env.embodiment, rest_world, se3_inverse(cam))
             fields["rtc"] = {
                 "actions": prefix.tolist(), "delay": min(self.estimate.steps, len(prefix)),
                 "model_version": model_version,

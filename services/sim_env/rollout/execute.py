@@ -7,8 +7,8 @@ slot's `interrupted` is asked before each step, so a stop, pause or takeover nev
 of a chunk.
 
 A policy decision of an env that asks ahead (execution async or rtc) follows a `ChunkPlan`: the answer's
-world-frame targets from its delay on, the step at which the next request leaves, and the K steps after
-which the env switches as soon as that answer is there (it keeps executing the chunk until then).
+world-frame targets from its delay on; the next request leaves `request_lead` steps before the K-th, and
+after K steps the env switches as soon as that answer is there (it keeps executing the chunk until then).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from typing import Literal, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from services.sim_env.rollout.ahead import to_camera
 from services.sim_env.rollout.control import ControlState
 from services.sim_env.rollout.episode import EpisodeRun
 from services.sim_env.rollout.operator import SimOperator
@@ -35,6 +34,8 @@ from services.sim_env.rollout.transitions import (
 )
 from services.sim_env.settings import SimSettings
 from shared.core.canonical import CANONICAL_DIM
+from shared.core.chunks import move_poses
+from shared.core.geometry import se3_inverse
 from shared.sim.chunk import StepResult, iter_chunk
 from shared.sim.env import TandemEnv
 from shared.sim.generate import make_step, observe
@@ -69,12 +70,14 @@ class ChunkPlan:
 
     rows_world: NDArray[np.float64]
     """native targets to execute, ee poses in the world frame"""
-    ask_at: int
-    """index of `rows_world` before which the next request leaves (with ``rows_world[ask_at:]``, unexecuted)"""
-    switch_after: int
-    """steps after which the decision ends as soon as the next answer has arrived"""
     ask: Callable[[NDArray[np.float64]], None]
+    """send the next request, given the rows not yet executed"""
     arrived: Callable[[], bool]
+
+    def ask_at(self, cfg: SimSettings) -> int:
+        """The row before which the next request leaves: `request_lead` before the K-th, and before the last
+        at the latest (a late answer leaves fewer rows; without a request the env would stop)."""
+        return min(cfg.chunk_steps - cfg.request_lead, len(self.rows_world) - 1)
 
 
 @dataclass(frozen=True)
@@ -101,7 +104,7 @@ def _world_steps(env: TandemEnv, rows_world: NDArray[np.float64], start: Decisio
         info = env.last_info
         assert info is not None
         cam = np.asarray(info["cam_world"]["head"])
-        action = to_camera(env.embodiment, row[None], cam)
+        action = move_poses(env.embodiment, row[None], se3_inverse(cam))
         command = canonical_of_native(env.embodiment, action, start.state, cam_t, cam[None])[0]
         yield StepResult(*env.step(action[0].astype(np.float32))), command
 
@@ -159,9 +162,9 @@ def execute(
         if slot.interrupted(mode):
             break
         if plan is not None:
-            if i >= plan.switch_after and plan.arrived():
+            if i >= cfg.chunk_steps and plan.arrived():  # K steps run and the next chunk is here: switch
                 break
-            if i == plan.ask_at:
+            if i == plan.ask_at(cfg):
                 plan.ask(plan.rows_world[i:])
         slot.pace.tick()
         before = observe(env, env.last_obs, env.last_info)

@@ -223,18 +223,14 @@ class EnvSlot:
         return self.ahead.take(self.env, run.episode_id)
 
     def _plan(self, run: EpisodeRun, response: ActResponse, answer: Answer | None) -> ChunkPlan:
-        """The next policy decision when asking ahead: the answer from its delay on, the next request
-        `request_lead` steps before the K-th."""
+        """The next policy decision when asking ahead: the answer from its delay on (`ChunkPlan`)."""
         assert self.ahead is not None and response.native_world is not None
-        ahead, cfg = self.ahead, self.cfg
+        ahead = self.ahead
         delay = 0 if answer is None else min(answer.delay, len(response.native_world) - 1)
         rows = np.asarray(response.native_world, dtype=np.float64)[delay:]
         version = response.model_version
         return ChunkPlan(
             rows_world=rows,
-            # a late answer leaves fewer rows: ask before the last at the latest, or the env would stop
-            ask_at=min(cfg.chunk_steps - cfg.request_lead, len(rows) - 1),
-            switch_after=cfg.chunk_steps,
             # the answer is the next decision's
             ask=lambda rest: ahead.send(
                 self.env, run.episode_id, rest, version, {**self._request(run), "step": run.decisions + 1}
