@@ -133,29 +133,32 @@ def summarise(trials: list[RealTimeTrial], delay_ms: float) -> dict[str, Any]:
 
 
 def verdicts(cells: dict[str, dict[str, dict[str, Any]]], remaining_s: float) -> list[str]:
+    """The issue's targets, each judged where the cells it compares were run."""
     out = []
-    rtc, naive, sync = cells["rtc"], cells["async"], cells["sync"]
-    below = [d for d in rtc if float(d) / 1000 < remaining_s]
-    waits = {d: rtc[d]["wait_ms_per_boundary"] for d in below}
-    out.append(
-        f"RTC waits 0 at every delay below the chunk's remaining execution ({remaining_s * 1000:.0f} ms): "
-        f"{'yes' if all(w == 0 for w in waits.values()) else 'NO'} (ms per boundary: {waits})"
-    )
+    empty: dict[str, dict[str, Any]] = {}
+    rtc, naive, sync = cells.get("rtc", empty), cells.get("async", empty), cells.get("sync", empty)
+    if rtc:
+        waits = {d: rtc[d]["wait_ms_per_boundary"] for d in rtc if float(d) / 1000 < remaining_s}
+        out.append(
+            f"RTC waits 0 at every delay below the chunk's remaining execution ({remaining_s * 1000:.0f} ms): "
+            f"{'yes' if all(w == 0 for w in waits.values()) else 'NO'} (ms per boundary: {waits})"
+        )
     if "0" in sync and "200" in rtc:
         gap = (rtc["200"]["success"] - sync["0"]["success"]) * 100
+        beside = f"; naive async at 200 ms: {naive['200']['success'] * 100:.1f}" if "200" in naive else ""
         out.append(
             f"RTC at 200 ms vs sync at 0 ms: {rtc['200']['success'] * 100:.1f} vs {sync['0']['success'] * 100:.1f} "
-            f"({gap:+.1f} points; target within 5): {'yes' if abs(gap) <= 5 or gap > 0 else 'NO'}; "
-            f"naive async at 200 ms: {naive['200']['success'] * 100:.1f}"
+            f"({gap:+.1f} points; target within 5): {'yes' if abs(gap) <= 5 or gap > 0 else 'NO'}{beside}"
         )
-    smoother = all(
-        rtc[d][q] < naive[d][q] for d in rtc for q in ("jump_mm_p50", "jump_mm_p95", "vjump_mm_s_p50", "vjump_mm_s_p95")
-    )
-    out.append(
-        f"RTC's boundary jumps below naive async's at every delay (median and p95): {'yes' if smoother else 'NO'}"
-    )
+    shared = [d for d in rtc if d in naive]
+    if shared:
+        quantiles = ("jump_mm_p50", "jump_mm_p95", "vjump_mm_s_p50", "vjump_mm_s_p95")
+        smoother = all(rtc[d][q] < naive[d][q] for d in shared for q in quantiles)
+        out.append(
+            f"RTC's boundary jumps below naive async's at every delay (median and p95): {'yes' if smoother else 'NO'}"
+        )
     trained, own_sync = cells.get("rtc (training-time)"), cells.get("sync (training-time)")
-    if trained and own_sync:
+    if trained and own_sync and "0" in own_sync:
         for d in (d for d in ("200", "300") if d in trained and d in rtc):
             out.append(
                 f"at {d} ms, training-time RTC {trained[d]['success'] * 100:.1f} (its own sync at 0 ms: "

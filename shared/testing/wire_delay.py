@@ -56,11 +56,15 @@ class WireDelay:
         except OSError:
             client_w.close()
             return
-        await asyncio.gather(
-            self._pipe(client_r, server_w, delayed=False),
-            self._pipe(server_r, client_w, delayed=True),
-            return_exceptions=True,
-        )
+        try:
+            await asyncio.gather(
+                self._pipe(client_r, server_w, delayed=False),
+                self._pipe(server_r, client_w, delayed=True),
+                return_exceptions=True,
+            )
+        except asyncio.CancelledError:  # the proxy is closing: end quietly (asyncio logs a cancelled handler)
+            client_w.close()
+            server_w.close()
 
     async def _pipe(self, src: asyncio.StreamReader, dst: asyncio.StreamWriter, *, delayed: bool) -> None:
         loop = asyncio.get_running_loop()
