@@ -35,7 +35,8 @@ from shared.sim.render import MultiViewRenderer
 from shared.sim.robots import BoundRobot, camera_world, get_robot
 from shared.sim.scene import build_scene
 from shared.sim.tasks import get_task
-from shared.sim.variation import Variation, episode_rng, get_split, sample_look
+from shared.sim.tasks.base import draw_variation
+from shared.sim.variation import get_split
 
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.'-"
 INSTRUCTION_MAX_LEN = 200
@@ -43,8 +44,6 @@ MOVED_THRESHOLD = 0.01
 """An object counts as moved once it is this far (m) from where it started."""
 SETTLE_STEPS = 10
 """Physics steps at reset that let objects come to rest on the table before the first observation."""
-JOINT_JITTER = 0.03
-"""Half-width (rad) of the uniform offset added to the home joints at every reset."""
 
 
 class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
@@ -124,7 +123,7 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
             raise ValueError(f"unknown reset options {sorted(unknown)}; known: variation_seed")
         vseed = options.get("variation_seed")
         vseed = int(self.np_random.integers(2**31 - 1)) if vseed is None else int(vseed)
-        self.variation = self._sample_variation(vseed)
+        self.variation = draw_variation(self.task_impl, self.split, vseed, self.robot.sides)
 
         spec = build_scene(self.robot, self.task_impl, self.variation, self.image_size, len(self._present))
         self.model = spec.compile()
@@ -151,21 +150,6 @@ class TandemEnv(gymnasium.Env[dict[str, Any], NDArray[np.float32]]):
         obs, info = self._observe(None)
         self.last_obs, self.last_info = obs, info
         return obs, info
-
-    def _sample_variation(self, vseed: int) -> Variation:
-        rng = episode_rng(vseed, self.split.name, self.task.name)
-        sampled = self.task_impl.sample(rng, self.split, self.robot.sides)
-        look = sample_look(rng, self.split)
-        offsets = tuple(float(v) for v in rng.uniform(-JOINT_JITTER, JOINT_JITTER, 7))
-        return Variation(
-            split=self.split.name,
-            seed=vseed,
-            look=look,
-            objects=sampled.objects,
-            placements=sampled.placements,
-            params=sampled.params,
-            joint_offsets=offsets,
-        )
 
     def step(self, action: NDArray[np.floating]) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """One control step. Info keys (reset too): depth, cam_world, ee_world (side -> (4, 4)), subtask

@@ -70,6 +70,10 @@ class TextTokenizer:
     def ids(self, text: str) -> list[int]:
         return self._tok.encode(text, add_special_tokens=False).ids
 
+    def length(self, text: str) -> int:
+        """Positions `text` takes in a `batch` window: [BOS] and its tokens."""
+        return 1 + len(self.ids(text))
+
     def decode(self, ids: Sequence[int]) -> str:
         """Token ids -> text, stopping at [EOS] and skipping [PAD]/[BOS]."""
         out: list[int] = []

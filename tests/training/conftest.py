@@ -18,11 +18,11 @@ TINY_MODEL: dict[str, Any] = {
     "lam": {"image_size": S, "resolution": 16, "enc_channels": [8, 8, 8, 8], "dec_channels": [8, 8, 8], "z_dim": 4,
             "z_map_channels": 2},
     "wm": {"vision": {"image_size": S, "channels": [8, 8, 8], "grid": 2, "dim": 32},
-           "text": {"dim": 32, "max_len": 12, "heads": 2}, "dim": 32, "layers": 2, "heads": 2, "horizon": 2,
+           "text": {"dim": 32, "max_len": 16, "heads": 2}, "dim": 32, "layers": 2, "heads": 2, "horizon": 2,
            "future_patch": 1},
     "policy": {
         "vlm": {"vision": {"image_size": S, "channels": [8, 8, 8], "grid": 2, "dim": 32},
-                "text": {"dim": 32, "max_len": 12, "heads": 2}, "dim": 32, "layers": 1, "heads": 2,
+                "text": {"dim": 32, "max_len": 16, "heads": 2}, "dim": 32, "layers": 1, "heads": 2,
                 "vqa": {"dim": 32, "heads": 2, "max_len": 6},
                 "fast": {"dim": 32, "heads": 2, "layers": 1, "max_len": 16}},
         "expert": {"dim": 32, "layers": 1, "heads": 2, "horizon": 4, "flow_steps": 3},

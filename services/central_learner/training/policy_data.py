@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +22,7 @@ from services.central_learner.training.episodes import EpisodeRef, load
 from services.central_learner.training.samples import episode_samples
 from services.central_learner.training.vqa import corpus_for
 from shared.core.embodiments import get_embodiment
+from shared.sim.language import suite_language
 from shared.vlwa import PolicyBatch, PolicyConfig, TrainSample, VLWAPolicy
 from shared.vlwa.action_space import ActionSpace
 from shared.vlwa.fast import FASTTokenizer
@@ -87,11 +88,20 @@ def collect(
     return out
 
 
-def task_corpus() -> list[str]:
-    """Subtask labels of every registered task, so a tokenizer knows tasks its data did not show."""
-    from shared.sim import TASKS
-
-    return [label for spec in TASKS.values() for label in spec.subtasks]
+def train_text_tokenizer(episode_texts: Iterable[str], windows: Iterable[int], vocab_size: int) -> TextTokenizer:
+    """The tokenizer of a new LAC-WM or policy: trained on its episodes' text (instructions, subtask labels,
+    VQA questions and answers of every source), the suite's language and the seed corpus. Raises when an
+    instruction of any split would not fit one of the text `windows` (positions) it will be read in."""
+    language = suite_language()
+    tokenizer = TextTokenizer.train([*episode_texts, *language, *SEED_CORPUS], vocab_size)
+    window = min(windows)
+    longest = max(language, key=tokenizer.length)
+    if tokenizer.length(longest) > window:
+        raise ValueError(
+            f"text.max_len {window} truncates the suite's instructions: {longest!r} takes "
+            f"{tokenizer.length(longest)} positions ([BOS] included); raise model.*.text.max_len"
+        )
+    return tokenizer
 
 
 def fit_normalizer(space: ActionSpace, chunks: Sequence[TrainSample], seed: int) -> Normalizer:
@@ -150,7 +160,7 @@ def fresh_policy(
 
     space = ActionSpace(config.action_space)
     if text is None:
-        text = TextTokenizer.train([*data.corpus, *task_corpus(), *SEED_CORPUS], config.vlm.text.vocab_size)
+        text = train_text_tokenizer(data.corpus, [config.vlm.text.max_len], config.vlm.text.vocab_size)
     normalizer = fit_normalizer(space, data.chunks, seed)
     fast = fit_fast(config, space, normalizer, data.chunks, seed)
     info = PolicyInfo(version=version, data_summary=data.summary())

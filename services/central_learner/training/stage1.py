@@ -1,7 +1,7 @@
 """Stage 1: implicit alignment. Frame autoencoder, then the LAM, then the LAC-WM on LAM labels.
 
 1. The text tokenizer (one for the LAC-WM and, later, the VLM) is trained on every instruction, subtask
-   label and VQA text of the stage-1 clips and the task registry.
+   label and VQA text of the stage-1 clips and on the suite's language (`shared.sim.language`).
 2. The frame autoencoder learns the latent space the LAC-WM predicts futures in; its per-channel
    statistics are then fitted on a sample of frames.
 3. The LAM learns q(z | o_t, o_t+gap) and T(o_t, z) on pairs drawn evenly from every source.
@@ -33,7 +33,7 @@ from tqdm import tqdm
 from services.central_learner.training.curves import plot_curves
 from services.central_learner.training.episodes import data_hash, load, select_episodes
 from services.central_learner.training.loop import TrainLoop, summary
-from services.central_learner.training.policy_data import task_corpus
+from services.central_learner.training.policy_data import train_text_tokenizer
 from services.central_learner.training.recipe import OptimConfig, Recipe, model_configs
 from services.central_learner.training.stage1_data import (
     Clip,
@@ -50,7 +50,7 @@ from services.central_learner.training.vqa import corpus_for
 from shared.vlwa.checkpoint import load_component, save_component
 from shared.vlwa.frame_ae import FrameAutoencoder
 from shared.vlwa.lam import LatentActionModel
-from shared.vlwa.text import SEED_CORPUS, TextTokenizer
+from shared.vlwa.text import TextTokenizer
 from shared.vlwa.wm import LACWM
 
 TEXT_TOKENIZER = "text_tokenizer.json"
@@ -95,11 +95,11 @@ def _floats(terms: dict[str, Tensor]) -> dict[str, float]:
     return {k: float(v.detach()) for k, v in terms.items()}
 
 
-def train_text_tokenizer(clips_refs: Sequence[Any], vocab_size: int, progress: bool) -> TextTokenizer:
-    corpus = [*task_corpus(), *SEED_CORPUS]
+def episode_texts(clips_refs: Sequence[Any], progress: bool) -> list[str]:
+    texts: list[str] = []
     for ref in tqdm(clips_refs, desc="text corpus", disable=not progress, dynamic_ncols=True):
-        corpus += corpus_for(load(ref))
-    return TextTokenizer.train(corpus, vocab_size)
+        texts += corpus_for(load(ref))
+    return texts
 
 
 def split_holdout(clips: list[Clip], fraction: float, seed: int) -> tuple[list[Clip], list[Clip]]:
@@ -131,7 +131,11 @@ def run_stage1(recipe: Recipe, run_dir: Path, progress: bool = True) -> dict[str
     if tok_path.is_file():
         tokenizer = TextTokenizer.load(tok_path)
     else:
-        tokenizer = train_text_tokenizer(refs, policy_cfg.vlm.text.vocab_size, progress)
+        tokenizer = train_text_tokenizer(
+            episode_texts(refs, progress),
+            [wm_cfg.text.max_len, policy_cfg.vlm.text.max_len],
+            policy_cfg.vlm.text.vocab_size,
+        )
         tokenizer.save(tok_path)
     clips = load_clips(refs, ae_cfg.image_size, cfg.gap, progress)
     train, held = split_holdout(clips, cfg.holdout_fraction, recipe.seed)

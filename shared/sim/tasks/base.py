@@ -19,10 +19,12 @@ from numpy.typing import NDArray
 
 from shared.sim.physics import Sim
 from shared.sim.plan import Segment
-from shared.sim.variation import ObjectLook, Placement, SplitSpec, Variation
+from shared.sim.variation import ObjectLook, Placement, SplitSpec, Variation, episode_rng, sample_look
 
 F64 = NDArray[np.float64]
 Category = Literal["pnp_easy", "pnp_hard", "long_horizon"]
+JOINT_JITTER = 0.03
+"""Half-width (rad) of the uniform offset added to the home joints at every reset."""
 CATEGORIES: tuple[Category, ...] = ("pnp_easy", "pnp_hard", "long_horizon")
 
 
@@ -90,3 +92,21 @@ class Task(ABC):
     @abstractmethod
     def objects(self) -> tuple[str, ...]:
         """Names of the movable bodies (for `moved_object`), the manipulated one first."""
+
+
+def draw_variation(task: Task, split: SplitSpec, seed: int, sides: tuple[str, ...]) -> Variation:
+    """Everything random of one episode, a pure function of (task, split, seed, sides): no scene is built,
+    so the language of a split can be read without MuJoCo (`shared.sim.language`)."""
+    rng = episode_rng(seed, split.name, task.spec.name)
+    sampled = task.sample(rng, split, sides)
+    look = sample_look(rng, split)
+    offsets = tuple(float(v) for v in rng.uniform(-JOINT_JITTER, JOINT_JITTER, 7))
+    return Variation(
+        split=split.name,
+        seed=seed,
+        look=look,
+        objects=sampled.objects,
+        placements=sampled.placements,
+        params=sampled.params,
+        joint_offsets=offsets,
+    )
