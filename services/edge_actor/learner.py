@@ -306,7 +306,7 @@ class InnerLoop:
             self.metrics.refresh_seconds.observe(report.seconds)
             st.last_refresh = {
                 "from": old, "to": version, "mode": report.mode, "relabelled": report.relabelled,
-                "dropped": report.dropped, "seconds": round(report.seconds, 3),
+                "dropped": report.dropped, "stale": report.stale, "seconds": round(report.seconds, 3),
             }  # fmt: skip
         elif stale:  # nothing can relabel: stale rows must go
             for buf in (self.online, self.prior):

@@ -6,6 +6,10 @@ reference, fitted to the residual's knots (`shared.vlwa.residual.executed_knots`
 operator's executed action scores in the same space as the residual's own. The executed low-dim chunk is
 kept too: when a new VLWA relabels the reference, the action is recomputed from it.
 
+Each row keeps two versions: ``model_version``, the VLWA its labels (reference chunk, embedding) come
+from, which a refresh moves on, and ``collected_version``, the VLWA that chose its actions, which
+stays; the refresh's staleness bound reads the second.
+
 Two buffers (RLPD): ``online`` (every rollout transition) and ``prior`` (demonstrations and
 interventions; intervention transitions go into both). A buffer is a fixed-capacity ring of numpy
 arrays; `arrays` / `from_arrays` give its rows oldest first for checkpoints.
@@ -74,6 +78,7 @@ def _columns(cfg: ResidualConfig) -> dict[str, tuple[tuple[int, ...], type]]:
         "next_gated": ((), np.bool_),
         "intervention": ((), np.bool_),
         "model_version": ((), np.int64),
+        "collected_version": ((), np.int64),
         "obs_step": ((), np.int64),
         "next_obs_step": ((), np.int64),
     }
@@ -133,6 +138,7 @@ class ReplayBuffer:
         c["next_gated"][i] = row.next_gated
         c["intervention"][i] = row.source == "intervention"
         c["model_version"][i] = row.model_version
+        c["collected_version"][i] = row.model_version  # labels move on at a refresh, this stays
         c["obs_step"][i] = row.obs_step
         c["next_obs_step"][i] = row.next_obs_step
         for k in TEXT_COLUMNS:
@@ -226,6 +232,9 @@ class ReplayBuffer:
 
     def _load(self, arrays: dict[str, NDArray[Any]], text: dict[str, Sequence[str]]) -> None:
         columns = _columns(self.config)
+        if "collected_version" not in arrays and "model_version" in arrays:
+            # A checkpoint from before the column: its rows' labels are the best record of their origin.
+            arrays = {**arrays, "collected_version": arrays["model_version"]}
         missing = (set(columns) - set(arrays)) | (set(TEXT_COLUMNS) - set(text))
         if missing:
             raise ValueError(f"{self.name}: checkpoint lacks columns {sorted(missing)}")

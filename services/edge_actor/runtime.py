@@ -97,8 +97,9 @@ class EdgeRuntime:
             checkpoint_interval_s=s.checkpoint_interval_s, demos_dir=s.demos_dir, demo_stride=s.demo_stride,
             max_demo_episodes=s.max_demo_episodes, seed=s.seed,
         )  # fmt: skip
+        refresher = Refresher(labeler, s.refresh_mode, s.refresh_max_staleness)
         self.loop = InnerLoop(
-            config, publication=self._publication, labeler=labeler, refresher=Refresher(labeler, s.refresh_mode),
+            config, publication=self._publication, labeler=labeler, refresher=refresher,
             audit=audit, metrics=self.metrics, checkpoint_dir=s.data_dir / "checkpoints",
         )  # fmt: skip
         self.loop.restore()

@@ -40,6 +40,12 @@ class EdgeSettings(BaseSettings):
     refresh_mode: Literal["relabel", "drop"] = Field(
         "relabel", description="after a VLWA sync: relabel stored rows through the inference service, or drop them"
     )
+    refresh_max_staleness: int | None = Field(
+        1,
+        ge=0,
+        description="after a VLWA sync, rollout rows collected more than this many versions before the new one "
+        "are dropped (demonstrations and interventions are kept; null: keep every age)",
+    )
     label_noise_scale: float = Field(
         1.0, ge=0.0, le=1.0, description="VLWA flow-noise scale of relabels and demonstration labels (the workers')"
     )

@@ -17,6 +17,7 @@ from services.edge_actor.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from services.edge_actor.refresh import Refresher
 from services.edge_actor.replay import ReplayBuffer, Row
 from services.edge_actor.td3 import TD3, TD3Config, to_batch
 from shared.vlwa.residual import ResidualConfig, interpolation_matrix
@@ -98,6 +99,40 @@ def test_relabelling_recomputes_the_action_from_the_executed_chunk() -> None:
     fit = np.linalg.lstsq(interpolation_matrix(4, 2).numpy(), executed, rcond=None)[0]
     np.testing.assert_allclose(buf.column("action")[0], np.clip(fit, -CFG.bound, CFG.bound), atol=1e-6)
     assert (buf.column("model_version") == 4).all()
+    assert (buf.column("collected_version") == 3).all()  # who chose the actions does not change
+
+
+def _aged_buffer() -> ReplayBuffer:
+    """Rows of every source collected under VLWA v1, v2 and v3."""
+    rng = np.random.default_rng(0)
+    buf = ReplayBuffer(CFG, 16, "mixed")
+    for i, (source, version) in enumerate((s, v) for v in (1, 2, 3) for s in ("online", "intervention", "demo")):
+        buf.add(dataclasses.replace(bandit_row(rng, source=source, i=i), model_version=version))
+    return buf
+
+
+def test_the_staleness_bound_drops_only_old_rollout_rows() -> None:
+    buf = _aged_buffer()
+    sources, collected = np.asarray(buf.text("source")), buf.column("collected_version")
+    stale = Refresher(None, "relabel", max_staleness=1).stale(sources, collected, 3)  # type: ignore[arg-type]
+    assert [(s, int(v)) for s, v in zip(sources[stale], collected[stale], strict=True)] == [("online", 1)]
+    assert Refresher(None, "relabel", max_staleness=0).stale(sources, collected, 3).sum() == 2  # type: ignore[arg-type]
+    assert not Refresher(None, "relabel", max_staleness=None).stale(sources, collected, 9).any()  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="max_staleness"):
+        Refresher(None, "relabel", max_staleness=-1)  # type: ignore[arg-type]
+
+
+def test_a_refresh_reports_its_stale_rows_apart_from_the_unreadable_ones() -> None:
+    buf = _aged_buffer()  # the rows' recordings do not exist: every row that is not stale is unreadable
+    report = Refresher(None, "relabel", max_staleness=0).refresh([buf], version=3)  # type: ignore[arg-type]
+    assert (report.stale, report.dropped, report.relabelled, len(buf)) == (2, 9, 0, 0)
+
+
+def test_a_checkpoint_from_before_collected_version_loads_with_its_labels_version() -> None:
+    arrays, text = filled(3).arrays()
+    del arrays["collected_version"]
+    back = ReplayBuffer.from_arrays(CFG, 3, arrays, text)
+    assert (back.column("collected_version") == 3).all()
 
 
 def test_td3_starts_at_zero_and_learns_the_best_residual() -> None:
