@@ -1,8 +1,10 @@
 """Benchmark a policy checkpoint in simulation: ``python -m services.central_learner.evaluate --checkpoint PATH``.
 
 Closed-loop trials of the policy in process (`shared.evaluation`): per-task scores,
-per-category averages (PnP-Easy, PnP-Hard, Long-horizon), seen and unseen averages as JSON, the
-main-results bar chart and GIFs of a few trials. ``--expert`` runs the scripted expert instead of a
+per-category averages (PnP-Easy, PnP-Hard, Long-horizon), seen and unseen averages as JSON (on
+``ocag`` and ``big`` also the mean score of the trials that show a value no ``broad`` corpus holds,
+`shared.sim.variation.HELD_OUT`, against the others), the main-results bar chart and GIFs of a few
+trials. ``--expert`` runs the scripted expert instead of a
 policy (the harness's reference: it scores 100 on every split).
 """
 
@@ -80,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         progress=not a.no_progress,
     )
     rep = run_benchmark(controller, config, out, label, **meta)
-    print(json.dumps({"out": str(out), **rep["headline"], "seconds": rep["seconds"]}, indent=1))
+    held = {name: split["held_out"] for name, split in rep["splits"].items() if "held_out" in split}
+    print(json.dumps({"out": str(out), **rep["headline"], "held_out": held, "seconds": rep["seconds"]}, indent=1))
     return rep
 
 

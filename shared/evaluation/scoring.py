@@ -34,6 +34,8 @@ class TrialResult:
     success: bool
     steps: int
     subtasks_done: tuple[bool, ...]
+    held_out: tuple[str, ...] = ()
+    """the `shared.sim.variation.HELD_OUT` values the trial's scene shows (no broad corpus showed them)"""
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -45,6 +47,7 @@ class TrialResult:
             "success": self.success,
             "steps": self.steps,
             "subtasks_done": list(self.subtasks_done),
+            "held_out": list(self.held_out),
         }
 
 
@@ -75,7 +78,17 @@ def split_summary(results: Sequence[TrialResult]) -> dict[str, object]:
             categories[cat] = float(np.mean(scores))
     average = float(np.mean([float(t["score"]) for t in tasks.values()])) if tasks else float("nan")  # type: ignore[arg-type]
     success = float(np.mean([r.success for r in results])) if results else float("nan")
-    return {"tasks": tasks, "categories": categories, "average": average, "success_rate": success}
+    out = {"tasks": tasks, "categories": categories, "average": average, "success_rate": success}
+    held = [r for r in results if r.held_out]
+    if held:  # what a broad corpus showed against what no corpus did: each a mean over its own trials
+        shown = [r for r in results if not r.held_out]
+        out["held_out"] = {
+            "trials": len(held),
+            "score": float(np.mean([r.score for r in held])),
+            "others_trials": len(shown),
+            "others_score": float(np.mean([r.score for r in shown])) if shown else float("nan"),
+        }
+    return out
 
 
 def report(results: Sequence[TrialResult]) -> dict[str, object]:

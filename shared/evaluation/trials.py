@@ -25,6 +25,7 @@ from shared.core.chunks import canonicalize_chunk
 from shared.evaluation.scoring import TrialResult
 from shared.sim import TandemEnv, execute_chunk
 from shared.sim.stages import current_phase
+from shared.sim.variation import held_out_in
 from shared.vlwa import VLWAPolicy
 from shared.wire.inference_client import InferenceClient
 
@@ -174,4 +175,5 @@ def trial_result(env: TandemEnv, seed: int, steps: int) -> TrialResult:
         success=bool(info["success"]),
         steps=steps,
         subtasks_done=tuple(bool(x) for x in info["subtasks_done"]),
+        held_out=held_out_in(env.variation),
     )

@@ -5,7 +5,7 @@ Public interface (see docs/sim.md):
 - `make_env(embodiment, task, split="seen", seed=None, image_size=64, **kw) -> TandemEnv`
 - `ENV_IDS`: the registered gymnasium ids, ``tandem/<embodiment>-<task>-v0``
 - `TASKS`: name -> `TaskSpec` (category, subtasks, embodiments, max_steps)
-- `SPLITS`: name -> `SplitSpec` (seen, stg, ocag, big; near, the RL experiments' setting)
+- `SPLITS`: name -> `SplitSpec` (seen, stg, ocag, big; near, the RL experiments' setting; broad, a corpus's breadth)
 - `execute_chunk(env, canonical_chunk, steps=None)`: play a canonical action chunk
 """
 

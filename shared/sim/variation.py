@@ -18,6 +18,11 @@ A split says which factors leave the training distribution (paper, Experiments: 
   experiments (objects placed outside the post-training region, the task otherwise unchanged), where
   the base policy still succeeds sometimes and the inner loop has something to refine. ``stg`` moves
   objects anywhere in the workspace and reverses their relation, which no bounded residual can undo.
+- ``broad``: the breadth of a pretraining corpus (paper, Data: broad ego-centric human video), not an
+  evaluation split. Objects start anywhere in `WORKSPACE` in either relation; each object and the scene
+  are drawn from their seen or their unseen sets with probability 1/2 each, except the values in
+  `HELD_OUT`, which no ``broad`` episode shows, so the evaluation can tell what a corpus taught from
+  what it only made easier (`held_out_in`).
 
 Everything random is drawn from one `numpy.random.Generator` built from (seed, split, task), so an
 episode is a pure function of those three.
@@ -85,9 +90,11 @@ class SplitSpec:
     """Which factors of variation leave the training distribution."""
 
     name: str
-    positions: Literal["seen", "beyond", "near"] = "seen"
-    objects: Literal["seen", "unseen"] = "seen"
-    scene: Literal["seen", "unseen"] = "seen"
+    positions: Literal["seen", "beyond", "near", "anywhere"] = "seen"
+    objects: Literal["seen", "unseen", "any"] = "seen"
+    """any: each object seen or unseen (1/2 each), unseen values outside `HELD_OUT`"""
+    scene: Literal["seen", "unseen", "any"] = "seen"
+    """any: the seen or the unseen look (1/2 each), unseen values outside `HELD_OUT`"""
     description: str = ""
 
 
@@ -100,6 +107,13 @@ SPLITS: Mapping[str, SplitSpec] = MappingProxyType(
             SplitSpec("ocag", objects="unseen", description="unseen colours, sizes and shapes"),
             SplitSpec("big", scene="unseen", description="unseen table appearance and lighting"),
             SplitSpec("near", positions="near", description="positions just outside the seen boxes, relations kept"),
+            SplitSpec(
+                "broad",
+                positions="anywhere",
+                objects="any",
+                scene="any",
+                description="a corpus's breadth: anywhere, seen or unseen objects and scenes, none of HELD_OUT",
+            ),
         )
     }
 )
@@ -136,6 +150,23 @@ UNSEEN_CONTAINER_COLOURS: Mapping[str, RGBA] = MappingProxyType(
 )
 
 
+@dataclass(frozen=True)
+class HeldOut:
+    """Unseen factor values no ``broad`` episode shows (they appear in ``ocag`` and ``big`` only)."""
+
+    colours: tuple[str, ...] = ("pink",)
+    container_colours: tuple[str, ...] = ()
+    tables: tuple[tuple[float, float, float], ...] = ((0.35, 0.35, 0.35),)
+    textures: tuple[str, ...] = ("gradient",)
+
+
+HELD_OUT = HeldOut()
+
+
+def _without(palette: Mapping[str, RGBA], held: tuple[str, ...]) -> Mapping[str, RGBA]:
+    return MappingProxyType({k: v for k, v in palette.items() if k not in held})
+
+
 def pick_colour(rng: np.random.Generator, palette: Mapping[str, RGBA], exclude: tuple[str, ...] = ()) -> str:
     names = [n for n in palette if n not in exclude]
     return names[int(rng.integers(len(names)))]
@@ -170,7 +201,8 @@ _TINTS = ((1.0, 0.78, 0.55), (0.6, 0.75, 1.0), (0.75, 1.0, 0.7), (1.0, 1.0, 1.0)
 
 
 def sample_look(rng: np.random.Generator, split: SplitSpec) -> SceneLook:
-    if split.scene == "seen":
+    held = split.scene == "any"  # a corpus's breadth: keep HELD_OUT out of it
+    if split.scene == "seen" or (held and rng.random() < 0.5):
         table = _SEEN_TABLES[int(rng.integers(len(_SEEN_TABLES)))]
         tilt = rng.uniform(-0.08, 0.08, size=2)
         level = float(rng.uniform(0.65, 0.75))
@@ -182,9 +214,11 @@ def sample_look(rng: np.random.Generator, split: SplitSpec) -> SceneLook:
             light_diffuse=(level, level, level),
             ambient=(0.25, 0.25, 0.25),
         )
-    table = _UNSEEN_TABLES[int(rng.integers(len(_UNSEEN_TABLES)))]
-    table2 = _UNSEEN_TABLES[int(rng.integers(len(_UNSEEN_TABLES)))]
-    texture = _UNSEEN_TEXTURES[int(rng.integers(len(_UNSEEN_TEXTURES)))]
+    tables = [t for t in _UNSEEN_TABLES if not (held and t in HELD_OUT.tables)]
+    textures = [t for t in _UNSEEN_TEXTURES if not (held and t in HELD_OUT.textures)]
+    table = tables[int(rng.integers(len(tables)))]
+    table2 = tables[int(rng.integers(len(tables)))]
+    texture = textures[int(rng.integers(len(textures)))]
     # Dimmer or brighter than seen, never in between.
     level = float(rng.uniform(0.25, 0.4) if rng.random() < 0.5 else rng.uniform(1.0, 1.3))
     tint = np.asarray(_TINTS[int(rng.integers(len(_TINTS)))])
@@ -293,11 +327,16 @@ class ObjectFamily:
     """Whether the height scales with the size (False for mats and fixtures of fixed height)."""
 
     def sample(self, rng: np.random.Generator, split: SplitSpec, exclude_colours: tuple[str, ...] = ()) -> ObjectLook:
-        unseen = split.objects == "unseen"
+        held = split.objects == "any"  # a corpus's breadth: keep HELD_OUT out of it
+        unseen = split.objects == "unseen" or (held and rng.random() < 0.5)
         if self.container:
             palette = UNSEEN_CONTAINER_COLOURS if unseen else SEEN_CONTAINER_COLOURS
+            if held:
+                palette = _without(palette, HELD_OUT.container_colours)
         else:
             palette = UNSEEN_COLOURS if unseen else SEEN_COLOURS
+            if held:
+                palette = _without(palette, HELD_OUT.colours)
         colour = pick_colour(rng, palette, exclude_colours)
         shapes = self.unseen_shapes if unseen and self.unseen_shapes and rng.random() < 0.5 else self.seen_shapes
         shape = shapes[int(rng.integers(len(shapes)))]
@@ -319,3 +358,15 @@ class ObjectFamily:
             size=size,
             half_extents=(hx, hy, hz),
         )
+
+
+def held_out_in(variation: Variation) -> tuple[str, ...]:
+    """The `HELD_OUT` values an episode shows, as ``factor:value`` (empty: a ``broad`` corpus could show it)."""
+    held_colours = (*HELD_OUT.colours, *HELD_OUT.container_colours)
+    out = [f"colour:{o.colour}" for o in variation.objects.values() if o.colour in held_colours]
+    look = variation.look
+    if look.table_texture in HELD_OUT.textures:
+        out.append(f"texture:{look.table_texture}")
+    if look.table_rgb in HELD_OUT.tables:
+        out.append(f"table:{look.table_rgb}")
+    return tuple(dict.fromkeys(out))

@@ -13,9 +13,10 @@ from shared.sim.human.robot import SIDE
 from shared.sim.registration import env_id
 
 
-def test_human_envs_are_registered_for_the_pnp_easy_tasks() -> None:
+def test_human_envs_are_registered_for_their_tasks() -> None:
     assert {env_id("human", t) for t in HUMAN_TASKS} <= set(ENV_IDS)
-    assert all(TASKS[t].category == "pnp_easy" and "human" in TASKS[t].embodiments for t in HUMAN_TASKS)
+    assert all("human" in TASKS[t].embodiments for t in HUMAN_TASKS)
+    assert {"pnp_easy", "long_horizon"} <= {TASKS[t].category for t in HUMAN_TASKS}
 
 
 @pytest.mark.parametrize("task", HUMAN_TASKS)

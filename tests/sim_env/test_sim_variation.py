@@ -11,8 +11,10 @@ from hypothesis import strategies as st
 
 from shared.sim import TASKS
 from shared.sim.expert import interpolate_pose, min_jerk
+from shared.sim.tasks.base import draw_variation
 from shared.sim.tasks.primitives import nearest_yaw, top_down
 from shared.sim.variation import (
+    HELD_OUT,
     NEAR_MARGIN,
     SEEN_COLOURS,
     SEEN_CONTAINER_COLOURS,
@@ -22,7 +24,9 @@ from shared.sim.variation import (
     UNSEEN_CONTAINER_COLOURS,
     WORKSPACE,
     Region,
+    Variation,
     episode_rng,
+    held_out_in,
     sample_look,
     sample_outside,
 )
@@ -95,6 +99,33 @@ def test_big_changes_table_and_light_only() -> None:
     # Objects keep seen colours under BIG.
     _, b = _sample("cube_in_bin", "big", 3)
     assert all(b.objects[k].colour in SEEN_COLOURS or b.objects[k].colour in SEEN_CONTAINER_COLOURS for k in b.objects)
+
+
+def _variations(task: str, split: str, seeds: range) -> list[Variation]:
+    impl = TASKS[task].factory()
+    return [draw_variation(impl, SPLITS[split], seed, SIDES) for seed in seeds]
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_broad_shows_seen_and_unseen_values_but_never_a_held_out_one(task: str) -> None:
+    broad = _variations(task, "broad", range(200))
+    assert all(held_out_in(v) == () for v in broad)
+    colours = {o.colour for v in broad for o in v.objects.values()}
+    assert colours & set(SEEN_COLOURS) and colours & (set(UNSEEN_COLOURS) - set(HELD_OUT.colours))
+    assert not colours & set(HELD_OUT.colours)
+    looks = {v.look.table_texture for v in broad}
+    assert "flat" in looks and "checker" in looks and not looks & set(HELD_OUT.textures)
+    # Movable objects start inside and outside the seen region.
+    starts = [(p.x, p.y) for v in broad for name, p in v.placements.items() if name in TASKS[task].factory().objects]
+    inside = [SEEN_REGION.contains(*xy) for xy in starts]
+    assert any(inside) and not all(inside)
+
+
+@pytest.mark.parametrize("split", ["ocag", "big"])
+def test_the_evaluation_splits_show_held_out_values_and_seen_never_does(split: str) -> None:
+    held = [held_out_in(v) for task in TASKS for v in _variations(task, split, range(40))]
+    assert 0.1 < sum(map(bool, held)) / len(held) < 0.9  # both halves of the split are reported
+    assert not any(held_out_in(v) for task in TASKS for v in _variations(task, "seen", range(40)))
 
 
 def test_variation_is_a_pure_function_of_seed_split_task() -> None:

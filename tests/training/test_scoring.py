@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -34,6 +35,20 @@ def test_scores_aggregate_per_task_category_and_split() -> None:
     assert rep["unseen_average"] == 62.5
     fig = headline(rep)
     assert fig["seen/PnP-Easy"] == 87.5 and "seen/Long-horizon" not in fig and fig["unseen/AVG"] == 62.5
+
+
+def test_a_split_reports_its_held_out_trials_apart() -> None:
+    held = ("colour:pink",)
+    trials = [
+        _trial("a", "pnp_easy", "ocag", 100), _trial("a", "pnp_easy", "ocag", 50),
+        dataclasses.replace(_trial("a", "pnp_easy", "ocag", 0), held_out=held),
+        dataclasses.replace(_trial("b", "pnp_easy", "ocag", 30), held_out=held),
+        _trial("a", "pnp_easy", "seen", 100),
+    ]  # fmt: skip
+    rep = report(trials)
+    assert rep["splits"]["ocag"]["held_out"] == {"trials": 2, "score": 15.0, "others_trials": 2, "others_score": 75.0}
+    assert "held_out" not in rep["splits"]["seen"]
+    assert trials[2].as_dict()["held_out"] == ["colour:pink"]
 
 
 def test_expert_controller_scores_100(tmp_path: Path) -> None:

@@ -5,7 +5,9 @@ of b" (larger y; the robot faces +x, so left is +y). ``seen`` samples every obje
 keeps the relation by construction. ``stg`` samples every object in its `beyond` region (by default
 `variation.WORKSPACE` minus its seen box) and keeps only draws where the relation is reversed and the
 objects are at least `min_dist` apart. ``near`` samples every object in the `variation.NEAR_MARGIN`
-ring around its seen box and keeps the relation.
+ring around its seen box and keeps the relation. ``anywhere`` (a corpus's breadth) samples every
+object in `variation.WORKSPACE` (one with a task-given `beyond` region, a fixture, in that region or its
+seen box), in either relation.
 """
 
 from __future__ import annotations
@@ -35,6 +37,13 @@ def sample_layout(
             pos = {name: box.sample(rng) for name, box in seen.items()}
         elif split.positions == "near":
             pos = {name: sample_outside(rng, box, box.grown(NEAR_MARGIN, WORKSPACE)) for name, box in seen.items()}
+        elif split.positions == "anywhere":  # a task-given beyond region (a fixture's) or its seen box
+            pos = {
+                name: (box if rng.random() < 0.5 else beyond[name]).sample(rng)
+                if beyond and name in beyond
+                else WORKSPACE.sample(rng)
+                for name, box in seen.items()
+            }
         else:
             pos = {
                 name: (beyond[name].sample(rng) if beyond and name in beyond else sample_outside(rng, box, WORKSPACE))
@@ -47,6 +56,7 @@ def sample_layout(
             for q in names[i + 1 :]
         )
         relation_holds = pos[a][1] > pos[b][1]
-        if far_enough and relation_holds == (split.positions != "beyond") and (valid is None or valid(pos)):
+        relation_ok = split.positions == "anywhere" or relation_holds == (split.positions != "beyond")
+        if far_enough and relation_ok and (valid is None or valid(pos)):
             return pos
     raise RuntimeError(f"no layout for {sorted(seen)} in split {split.name} after {max_tries} draws")
