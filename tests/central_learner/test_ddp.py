@@ -15,7 +15,7 @@ from shared.vlwa import VLWAPolicy
 from shared.weights.artifacts import unbundle
 from shared.wire.schemas.manifest import DataSummary
 from shared.wire.settings import RedisSettings
-from tests.central_learner.test_outer_loop import World
+from tests.central_learner.test_outer_loop import World, fit_to
 
 
 def test_two_ranks_end_with_identical_weights_and_one_version_is_published(
@@ -26,9 +26,9 @@ def test_two_ranks_end_with_identical_weights_and_one_version_is_published(
     world.publisher.publish_blob(policy_blob(0), data=DataSummary(notes="starter"))
     world.forward("ep-0", success=True)
     world.forward("ep-1", success=True)
-    finetune = FinetuneJob(FinetuneConfig(samples=16, steps=3, batch_size=4, nproc=2))
+    finetune = FinetuneJob(FinetuneConfig(samples=16, steps=12, batch_size=4, lr=1e-3, nproc=2))
     t0 = time.monotonic()
-    report = world.loop(finetune=finetune).run_round("successes")
+    report = world.loop(finetune=finetune, evaluate=fit_to(world.demos), margin=0.0).run_round("successes")
     seconds = time.monotonic() - t0
     assert report.outcome == "published", report.reason
     ranks = finetune.last_reports
@@ -36,6 +36,10 @@ def test_two_ranks_end_with_identical_weights_and_one_version_is_published(
     assert ranks[0].digest == ranks[1].digest  # gradients averaged: the same update on both ranks
     assert ranks[0].losses != ranks[1].losses  # ... computed on different shards
     assert ranks[0].samples + ranks[1].samples == 16
+    # Learning, not only plumbing: new weights, and a better fit to the data that determines the score.
+    base, cand = report.base_scores, report.candidate_scores
+    assert cand["digest_prefix"] != base["digest_prefix"]
+    assert cand["loss"] < 0.9 * base["loss"], (base, cand)
     # Exactly one new version, and it holds rank 0's weights (rank 1 never wrote a checkpoint).
     versions = world.publisher.registry.versions("vlwa")
     assert [(m.version, m.status) for m in versions] == [(1, "superseded"), (2, "published")]

@@ -151,22 +151,28 @@ def test_a_candidate_left_by_an_interrupted_round_is_rejected_at_start(
     assert registry.get("vlwa", uploaded.version).status == "candidate"
 
 
-def test_a_round_moves_the_weights_towards_its_data(world: World, tmp_path: Path) -> None:
-    """Learning, not only plumbing: the candidate's weights differ from the base's, and on a score the data
-    determines (the stage-3 loss on the demonstrations' own steps, fixed noise) the candidate beats its base."""
-    refs = [SampleRef(source="post_training", path=str(p), step=t) for p in world.demos for t in (0, 10, 20, 30)]
+def fit_to(demos: Sequence[Path]) -> Evaluate:
+    """A score the data determines: exp(-stage-3 loss) on the demonstrations' own steps (fixed noise), with
+    a weights digest so a test can tell the candidate's weights from its base's."""
+    refs = [SampleRef(source="post_training", path=str(p), step=t) for p in demos for t in (0, 10, 20, 30)]
 
-    def fit_to_demos(policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
+    def evaluate(policy_dir: Path, seeds: Sequence[int]) -> dict[str, float]:
         policy = VLWAPolicy.load(policy_dir)
         batch = policy.prepare(build_samples(policy, refs))
         with torch.no_grad():
             loss = float(policy.loss(batch, generator=torch.Generator().manual_seed(0))[0])
         return {"success_rate": math.exp(-loss), "loss": loss, "digest_prefix": int(weights_digest(policy)[:8], 16)}
 
+    return evaluate
+
+
+def test_a_round_moves_the_weights_towards_its_data(world: World, tmp_path: Path) -> None:
+    """Learning, not only plumbing: the candidate's weights differ from the base's, and on a score the data
+    determines the candidate beats its base."""
     world.forward("ep-0", success=True)
     world.forward("ep-1", success=True)
     finetune = FinetuneJob(FinetuneConfig(samples=32, steps=25, batch_size=8, lr=1e-3))
-    report = world.loop(finetune=finetune, evaluate=fit_to_demos, margin=0.0).run_round()
+    report = world.loop(finetune=finetune, evaluate=fit_to(world.demos), margin=0.0).run_round()
     assert report.outcome == "published", report.reason
     base, cand = report.base_scores, report.candidate_scores
     assert cand["digest_prefix"] != base["digest_prefix"]
