@@ -8,6 +8,7 @@
 #   python -m services.central_learner.train data --config configs/broad.yaml
 #   python -m services.central_learner.train all --config configs/broad.yaml
 #   python -m services.central_learner.evaluate --checkpoint runs/broad/stage3/policy --split all --trials 20
+#   python -m services.central_learner.scaling --config configs/broad.yaml --validation data/broad/human_val
 base: fit.yaml
 name: broad
 run_dir: runs/broad
@@ -18,6 +19,8 @@ data:
     - {source: arm7, tasks: [cube_in_bin, block_on_mat, peg_in_hole, drawer_stow], episodes: 100, noise: 1.0, seed: 11, out: data/medium/arm7_noisy}
     - {source: biarm, tasks: [cube_in_bin, block_on_mat, cubes_in_bin], episodes: 40, split: broad, noise: 0.3, seed: 22, out: data/broad/biarm}
     - {source: human, tasks: [cube_in_bin, block_on_mat, drawer_stow], episodes: 80, split: broad, noise: 0.3, seed: 23, out: data/broad/human}
+    # held-out human clips (not in data.dirs): the scaling study's stage-2 validation set and coverage probe
+    - {source: human, tasks: [cube_in_bin, block_on_mat, drawer_stow], episodes: 16, split: broad, noise: 0.3, seed: 24, out: data/broad/human_val}
 stage1:
   data: {sources: [arm7, biarm, human], channel: implicit, splits: [seen, broad], episodes_per_group: 80}
 stage2:

@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
-from services.central_learner.training.recipe import RecipeError, load_recipe, model_configs
+from services.central_learner.training.episodes import select_episodes
+from services.central_learner.training.recipe import DataSource, RecipeError, Selection, load_recipe, model_configs
 from tests.training.conftest import tiny_recipe, write_recipe
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -80,3 +82,20 @@ def test_fit_more_is_fit_with_more_stage3_demos_and_steps() -> None:
     same_source = [Path(j.out) for j in fit.data.generate if j.source == job.source]
     assert all(f"{added[0]}/" > f"{d}/" for d in same_source)
     assert [j for j in more.data.generate if j != job] == list(fit.data.generate)
+
+
+def test_a_share_reads_the_first_episodes_of_each_task_and_nests(episodes_dir: Path) -> None:
+    data = DataSource(dirs=(episodes_dir,))
+
+    def chosen(**shares: float) -> list[Path]:
+        sel = Selection(sources=("arm7", "human"), channel="implicit", shares=shares)
+        return [r.path for r in select_episodes(data, sel)]
+
+    every = chosen()
+    half = chosen(arm7=0.5)  # cube_in_bin keeps 1 of 2, peg_in_hole its 1 (rounded up), human all
+    assert len(every) == 5 and len(half) == 4 and set(half) < set(every)
+    assert [p for p in every if "arm7-cube_in_bin" in p.name][:1] == [p for p in half if "arm7-cube_in_bin" in p.name]
+    with pytest.raises(ValidationError, match="not one of the sources"):
+        Selection(sources=("arm7",), channel="implicit", shares={"human": 0.5})
+    with pytest.raises(ValidationError, match=r"not in \(0, 1\]"):
+        Selection(sources=("human",), channel="implicit", shares={"human": 0.0})

@@ -11,6 +11,7 @@ the explicit channel then takes robot episodes and human clips whose mean pose c
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,18 +43,19 @@ class EpisodeRef:
 
 
 def select_episodes(data: DataSource, selection: Selection) -> list[EpisodeRef]:
-    """The episodes of `selection`, sorted by path, at most `episodes_per_group` per (source, task)."""
+    """The episodes of `selection`, sorted by path, at most `episodes_per_group` per (source, task), of
+    which the first `shares[source]` (rounded up)."""
     refs = list(_from_manifest(data.manifest, selection) if data.manifest else _from_dirs(data.dirs, selection))
     refs.sort(key=lambda r: str(r.path))
-    if selection.episodes_per_group is not None:
-        counts: dict[tuple[str, str], int] = {}
-        kept = []
-        for r in refs:
-            key = (r.source, r.task)
-            if counts.get(key, 0) < selection.episodes_per_group:
-                kept.append(r)
-                counts[key] = counts.get(key, 0) + 1
-        refs = kept
+    groups: dict[tuple[str, str], list[EpisodeRef]] = {}
+    for r in refs:
+        groups.setdefault((r.source, r.task), []).append(r)
+    for (source, _), group in groups.items():
+        del group[selection.episodes_per_group or len(group) :]
+        if source in selection.shares:
+            del group[math.ceil(selection.shares[source] * len(group)) :]
+    kept = {id(r) for group in groups.values() for r in group}
+    refs = [r for r in refs if id(r) in kept]
     if not refs:
         where = data.manifest or ", ".join(map(str, data.dirs))
         raise ValueError(

@@ -66,6 +66,20 @@ class Selection(_Frozen):
         None, ge=1, description="at most this many episodes per (source, task), the first by file name"
     )
     step_stride: int = Field(1, ge=1, description="use every n-th step as a sample's current step")
+    shares: dict[str, float] = Field(
+        default_factory=dict,
+        description="source -> the share of each task's episodes read (the first by file name, after "
+        "episodes_per_group), so a smaller share is part of every larger one (the scaling study)",
+    )
+
+    @model_validator(mode="after")
+    def _shares(self) -> Selection:
+        for source, share in self.shares.items():
+            if source not in self.sources:
+                raise ValueError(f"shares: {source!r} is not one of the sources {list(self.sources)}")
+            if not 0 < share <= 1:
+                raise ValueError(f"shares.{source}: {share} is not in (0, 1]")
+        return self
 
 
 class OptimConfig(_Frozen):
