@@ -84,6 +84,14 @@ class FinetuneConfig(BaseModel):
     merge: float = Field(
         1.0, gt=0, le=1, description="candidate = base + merge * (updated - base): below 1 interpolates toward the base"
     )
+    l2_base: float = Field(
+        0.0,
+        ge=0,
+        description="weight of the squared distance of the trained weights to the base's, summed (L2-SP; 0: off)",
+    )
+    trainable: Literal["all", "expert"] = Field(
+        "all", description="what the update trains: the VLM, expert and heads, or the action expert alone"
+    )
     seed: int = Field(0, ge=0)
     nproc: int = Field(1, ge=1, le=64, description="torchrun processes (DDP ranks) on this machine")
     backend: Literal["auto", "gloo", "nccl"] = Field("auto", description="auto: NCCL with GPUs, else gloo")

@@ -7,10 +7,12 @@ the frozen world-model features once, and runs `steps` AdamW steps on `batch_siz
 per step. Under DistributedDataParallel the gradients are averaged across ranks before every step, so
 every rank applies the same update to the same weights (rank 0's, broadcast when DDP wraps the model).
 
-Two guards against forgetting the post-training tasks while the new data is learnt, both off by default:
+Guards against forgetting the post-training tasks while the new data is learnt, all off by default:
 `FinetuneConfig.anchor` (the set's post-training samples train on `losses.distillation_loss` toward a
-frozen copy of the base instead of on their demonstrations) and `FinetuneConfig.merge` (the candidate is
-interpolated between base and update, as in WiSE-FT).
+frozen copy of the base instead of on their demonstrations), `FinetuneConfig.merge` (the candidate is
+interpolated between base and update, as in WiSE-FT), `FinetuneConfig.l2_base` (a penalty on the squared
+distance to the base's weights, L2-SP) and `FinetuneConfig.trainable = "expert"` (the VLM, whose
+representation tells the tasks apart, stays as it was; only the action expert moves).
 
 This is the central learner's own update; the stage-3 trainer (`services.central_learner.train`) can
 replace it through `OuterLoop(finetune=...)`.
@@ -56,12 +58,16 @@ def build_samples(policy: VLWAPolicy, refs: Sequence[SampleRef]) -> list[TrainSa
 class _Objective(nn.Module):
     """The loss as a module's forward, so DDP's gradient hooks see every parameter it touches."""
 
-    def __init__(self, policy: VLWAPolicy, teacher: PolicyModel | None, anchor: float) -> None:
+    def __init__(
+        self, policy: VLWAPolicy, teacher: PolicyModel | None, config: FinetuneConfig, params: list[nn.Parameter]
+    ) -> None:
         super().__init__()
         self.model = policy.model
         self._policy = policy
         self._teacher = (teacher,)  # a tuple: not a submodule, so DDP neither syncs nor trains it
-        self._anchor = anchor
+        self._anchor, self._l2 = config.anchor, config.l2_base
+        self._params = params
+        self._start = [p.detach().clone() for p in params] if config.l2_base > 0 else []
 
     def forward(self, batch: PolicyBatch, anchored: PolicyBatch | None, generator: torch.Generator) -> Tensor:
         loss = self._policy.loss(batch, generator)[0]
@@ -70,6 +76,8 @@ class _Objective(nn.Module):
             loss = loss + self._anchor * distillation_loss(
                 self.model, teacher, self._policy.config, anchored, generator
             )
+        if self._start:  # L2-SP (Li et al. 2018): stay near the base in weight space
+            loss = loss + self._l2 * sum(((p - p0) ** 2).sum() for p, p0 in zip(self._params, self._start, strict=True))
         return loss
 
 
@@ -115,14 +123,14 @@ def run_update(
     batch = batch_of(learnt)
     anchored = batch_of(kept) if kept else None
     base = copy.deepcopy(policy.model).eval().requires_grad_(False) if anchoring or config.merge < 1 else None
-    objective: nn.Module = _Objective(policy, base, config.anchor).to(device)
+    params = trained_parameters(policy, config)
+    objective: nn.Module = _Objective(policy, base, config, params).to(device)
     if world_size > 1:
         objective = nn.parallel.DistributedDataParallel(
             objective,
             device_ids=None if device.type == "cpu" else [device],
             find_unused_parameters=True,  # heads without samples this step (FAST, VQA) get no gradient
         )
-    params = policy.trainable_parameters()
     optimiser = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     schedule = OptimConfig(
         steps=config.steps, batch_size=config.batch_size, lr=config.lr, warmup=config.warmup,
@@ -147,9 +155,20 @@ def run_update(
         optimiser.step()
         losses.append(float(loss.detach()))
     policy.model.eval()
+    for p in policy.trainable_parameters():
+        p.requires_grad_(True)  # as it came: a frozen VLM is this update's choice only
     if base is not None and config.merge < 1:
         interpolate_weights(policy.model, base, config.merge)
     return UpdateResult(losses, weights_digest(policy))
+
+
+def trained_parameters(policy: VLWAPolicy, config: FinetuneConfig) -> list[nn.Parameter]:
+    """What the update moves; with ``trainable: expert`` the VLM and its heads keep their weights exactly."""
+    if config.trainable == "expert":
+        for p in policy.trainable_parameters():
+            p.requires_grad_(False)
+        return [p.requires_grad_(True) for p in policy.model.expert.parameters()]
+    return policy.trainable_parameters()
 
 
 @torch.no_grad()

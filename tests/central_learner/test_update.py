@@ -1,4 +1,4 @@
-"""The outer loop's update and its two guards against forgetting: interpolation and distillation to the base."""
+"""The outer loop's update and its guards against forgetting: interpolation, distillation, L2-SP, a frozen VLM."""
 
 from __future__ import annotations
 
@@ -70,3 +70,24 @@ def test_an_anchored_update_needs_new_data(base_policy: Path, demos: list[Path])
     only_old = [r for r in refs(demos) if r.source == "post_training"]
     with pytest.raises(ValueError, match="nothing to learn"):
         run_update(VLWAPolicy.load(base_policy), only_old, FinetuneConfig(steps=1, anchor=1.0))
+
+
+def test_an_expert_only_update_keeps_the_vlm_exactly_and_moves_the_expert(base_policy: Path, demos: list[Path]) -> None:
+    base, policy = VLWAPolicy.load(base_policy), updated(base_policy, demos, trainable="expert")
+    for (name, p), p0 in zip(policy.model.vlm.named_parameters(), base.model.vlm.parameters(), strict=True):
+        assert torch.equal(p, p0), name
+    pairs = zip(policy.model.expert.parameters(), base.model.expert.parameters(), strict=True)
+    moved = [not torch.equal(p, p0) for p, p0 in pairs]
+    assert sum(moved) > len(moved) // 2
+    assert all(p.requires_grad for p in policy.trainable_parameters())  # handed back trainable
+
+
+def test_l2_to_the_base_keeps_the_weights_closer(base_policy: Path, demos: list[Path]) -> None:
+    theta0 = trainable(VLWAPolicy.load(base_policy))
+
+    def distance(policy: VLWAPolicy) -> float:
+        return float(sum(((p - p0) ** 2).sum() for p, p0 in zip(trainable(policy), theta0, strict=True)))
+
+    plain, held = updated(base_policy, demos, steps=12), updated(base_policy, demos, steps=12, l2_base=100.0)
+    print(f"squared weight distance to the base: plain {distance(plain):.4g}, L2-SP {distance(held):.4g}")
+    assert 0 < distance(held) < 0.5 * distance(plain)
