@@ -57,6 +57,15 @@ class GenerateConfig:
     missing_fraction: float = 0.1
     """Human source: fraction of clips without any pose estimate (NaN, confidence 0)."""
     show_progress: bool = True
+    variation_seeds: tuple[int, ...] | None = None
+    """The scene of each episode (`TandemEnv.reset`'s variation_seed), e.g. chosen for a coverage gap;
+    None: drawn from the episode's seed."""
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+    """Why these episodes were made (e.g. the coverage gap they fill), kept as meta.info["provenance"]."""
+
+    def __post_init__(self) -> None:
+        if self.variation_seeds is not None and len(self.variation_seeds) != self.episodes:
+            raise ValueError(f"variation_seeds: {len(self.variation_seeds)} seeds for {self.episodes} episodes")
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -126,7 +135,8 @@ class Rollout:
 def rollout(env: TandemEnv, config: GenerateConfig, index: int) -> Rollout:
     """Play the scripted expert for one episode and keep every step in memory."""
     seed = episode_seed(config.seed, index)
-    obs, info = env.reset(seed=seed)
+    scene = None if config.variation_seeds is None else {"variation_seed": config.variation_seeds[index]}
+    obs, info = env.reset(seed=seed, options=scene)
     expert = env.make_expert(noise=config.noise, seed=seed)
     spec = env.task
     views = present_views(info)
@@ -166,6 +176,7 @@ def rollout(env: TandemEnv, config: GenerateConfig, index: int) -> Rollout:
             "category": spec.category,
             "terminated": bool(terminated),
             "truncated": bool(truncated),
+            **({"provenance": dict(config.provenance)} if config.provenance else {}),
             **(
                 {"unreliable_fraction": config.unreliable_fraction, "missing_fraction": config.missing_fraction}
                 if isinstance(env.bound_robot, BoundHuman)

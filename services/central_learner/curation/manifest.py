@@ -107,6 +107,9 @@ class EpisodeRecord(BaseModel):
     protected: str = Field("", description="why a kept episode was exempt from quality removal")
     pose_confidence: float | None = Field(None, description="mean per-frame pose confidence (human)")
     routing: str = Field("", description="why the episode feeds the channels it does")
+    provenance: dict[str, Any] = Field(
+        default_factory=dict, description="why the episode was made (its recording's meta.info provenance)"
+    )
 
     def valid_mask(self) -> NDArray[np.bool_]:
         """(num_steps,) True where a step may be used for training."""

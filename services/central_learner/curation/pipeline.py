@@ -198,6 +198,7 @@ def _record(
         quality_score=outcome.score if outcome else None,
         cluster=outcome.cluster if outcome else None,
         duplicate_of=outcome.duplicate_of if outcome and outcome.reason == "near_duplicate" else None,
+        provenance=dict(d.meta.info.get("provenance", {})),
         protected=outcome.protected if outcome else "",
         pose_confidence=r.pose_confidence if r and r.pose_confidence is not None else confidence,
         routing=r.why if r else "removed",
