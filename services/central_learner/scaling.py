@@ -35,28 +35,12 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from services.central_learner.curation.coverage import coverage, nn_radius
+
 SOURCE = "human"
 STAGES = ("stage1", "stage2", "stage3")
 VALIDATION_SAMPLES = 512
 """explicit validation samples the stage-2 loss is averaged over (drawn evenly from the clips)"""
-
-
-def coverage(train: NDArray[np.floating], probe: NDArray[np.floating], radius: float) -> float:
-    """Fraction of `probe` rows whose nearest `train` row lies within `radius` (0 without train rows)."""
-    from sklearn.neighbors import NearestNeighbors
-
-    if len(train) == 0 or len(probe) == 0:
-        return 0.0
-    dist, _ = NearestNeighbors(n_neighbors=1).fit(train).kneighbors(probe)
-    return float(np.mean(dist[:, 0] <= radius))
-
-
-def nn_radius(corpus: NDArray[np.floating], probe: NDArray[np.floating]) -> float:
-    """The median distance from a `probe` row to its nearest `corpus` row."""
-    from sklearn.neighbors import NearestNeighbors
-
-    dist, _ = NearestNeighbors(n_neighbors=1).fit(corpus).kneighbors(probe)
-    return float(np.median(dist[:, 0]))
 
 
 def share_dir(out: Path, share: float) -> Path:

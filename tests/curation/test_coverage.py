@@ -11,7 +11,14 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from services.central_learner import coverage
-from services.central_learner.curation.coverage import factor_values, find_gaps, knn_density, vocabulary
+from services.central_learner.curation.coverage import coverage as covered
+from services.central_learner.curation.coverage import (
+    factor_values,
+    find_gaps,
+    knn_density,
+    nn_radius,
+    vocabulary,
+)
 from shared.sim import make_env
 from shared.sim.generate import GenerateConfig, generate
 from shared.vlwa import VLWAPolicy
@@ -35,6 +42,22 @@ def test_the_density_estimate_finds_a_planted_gap() -> None:
 def test_relative_density_ignores_the_units_and_the_origin(x: np.ndarray, scale: float, shift: float) -> None:
     x = x + np.arange(len(x))[:, None] * 1e-3  # distinct points
     np.testing.assert_allclose(knn_density(x * scale + shift), knn_density(x), rtol=1e-6)
+
+
+points = arrays(np.float64, st.tuples(st.integers(2, 30), st.just(3)), elements=st.floats(-5, 5))
+
+
+@given(points, points, st.floats(0.01, 3.0))
+@settings(max_examples=60, deadline=None)
+def test_coverage_grows_with_the_corpus_and_is_full_at_the_largest_distance(
+    corpus: np.ndarray, probe: np.ndarray, radius: float
+) -> None:
+    part = corpus[: len(corpus) // 2 + 1]
+    assert 0.0 <= covered(part, probe, radius) <= covered(corpus, probe, radius) <= 1.0
+    assert covered(corpus[:0], probe, radius) == 0.0
+    reach = float(np.max(np.min(np.linalg.norm(probe[:, None] - corpus[None], axis=-1), axis=1)))
+    assert covered(corpus, probe, reach + 1e-9) == 1.0
+    assert covered(corpus, probe, nn_radius(corpus, probe)) >= 0.5  # the median's side
 
 
 def test_factors_read_the_recorded_variation() -> None:

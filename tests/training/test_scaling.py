@@ -1,34 +1,15 @@
-"""The scaling study: coverage as a pure measure, and one command end to end on the tiny recipe."""
+"""The scaling study: one command end to end on the tiny recipe."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
 
 from services.central_learner import scaling
 from shared.sim.generate import GenerateConfig, generate
 from tests.training.conftest import S, tiny_recipe, write_recipe
-
-points = arrays(np.float64, st.tuples(st.integers(2, 30), st.just(3)), elements=st.floats(-5, 5))
-
-
-@given(points, points, st.floats(0.01, 3.0))
-@settings(max_examples=60, deadline=None)
-def test_coverage_grows_with_the_corpus_and_is_full_at_the_largest_distance(
-    corpus: np.ndarray, probe: np.ndarray, radius: float
-) -> None:
-    part = corpus[: len(corpus) // 2 + 1]
-    assert 0.0 <= scaling.coverage(part, probe, radius) <= scaling.coverage(corpus, probe, radius) <= 1.0
-    assert scaling.coverage(corpus[:0], probe, radius) == 0.0
-    reach = float(np.max(np.min(np.linalg.norm(probe[:, None] - corpus[None], axis=-1), axis=1)))
-    assert scaling.coverage(corpus, probe, reach + 1e-9) == 1.0
-    assert scaling.coverage(corpus, probe, scaling.nn_radius(corpus, probe)) >= 0.5  # the median's side
 
 
 @pytest.mark.slow

@@ -85,6 +85,24 @@ def knn_density(x: NDArray[np.floating], k: int = 5) -> NDArray[np.float64]:
     return np.median(spread) / spread
 
 
+def coverage(train: NDArray[np.floating], probe: NDArray[np.floating], radius: float) -> float:
+    """Fraction of `probe` rows whose nearest `train` row lies within `radius` (0 without train rows)."""
+    from sklearn.neighbors import NearestNeighbors
+
+    if len(train) == 0 or len(probe) == 0:
+        return 0.0
+    dist, _ = NearestNeighbors(n_neighbors=1).fit(train).kneighbors(probe)
+    return float(np.mean(dist[:, 0] <= radius))
+
+
+def nn_radius(corpus: NDArray[np.floating], probe: NDArray[np.floating]) -> float:
+    """The median distance from a `probe` row to its nearest `corpus` row."""
+    from sklearn.neighbors import NearestNeighbors
+
+    dist, _ = NearestNeighbors(n_neighbors=1).fit(corpus).kneighbors(probe)
+    return float(np.median(dist[:, 0]))
+
+
 @dataclass(frozen=True)
 class Gap:
     """A factor value the corpus lacks: absent, too few episodes, or only in sparse regions."""
