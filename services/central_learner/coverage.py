@@ -34,6 +34,7 @@ from services.central_learner.curation.coverage import (
     factor_values,
     find_gaps,
     knn_density,
+    tsne_map,
     vocabulary,
 )
 
@@ -153,7 +154,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
     a = parse_args(argv)
     import torch
-    from sklearn.manifold import TSNE
 
     from shared.recording import episode_files
     from shared.vlwa import VLWAPolicy
@@ -170,8 +170,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     vocab = vocabulary()
     rows = factor_table(density, factors, vocab)
     gaps = find_gaps(density, factors, vocab, success=success)
-    perplexity = max(2.0, min(30.0, (len(x) - 1) / 3))
-    xy = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=0).fit_transform(x)
+    xy = tsne_map(x)
     a.out.mkdir(parents=True, exist_ok=True)
     plot(a.out, xy, density, factors)
     command = "python -m services.central_learner.coverage " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from services.central_learner.curation.coverage import coverage, nn_radius
+from services.central_learner.curation.coverage import coverage, nn_radius, tsne_map
 
 SOURCE = "human"
 STAGES = ("stage1", "stage2", "stage3")
@@ -123,8 +123,6 @@ def latent_descriptors(lam_dir: Path, refs: Sequence[Any], gap: int, progress: b
 
 def measure_coverage(a: argparse.Namespace, recipe: Any) -> dict[str, Any]:
     """Per share, its coverage of the validation clips' latent actions, and a 2-D map of them all."""
-    from sklearn.manifold import TSNE
-
     from services.central_learner.training.episodes import select_episodes
     from services.central_learner.training.recipe import DataSource, Selection
     from shared.sim import SPLITS
@@ -144,8 +142,7 @@ def measure_coverage(a: argparse.Namespace, recipe: Any) -> dict[str, Any]:
         chosen = select_episodes(recipe.data, full.model_copy(update={"shares": {SOURCE: share}}))
         members[share] = [index[str(r.path)] for r in chosen]
     both = np.concatenate([vec_corpus, vec_probe])
-    perplexity = max(2.0, min(30.0, (len(both) - 1) / 3))
-    xy = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=0).fit_transform(both)
+    xy = tsne_map(both)
     return {
         "radius": radius,
         "by_share": {s: coverage(vec_corpus[m], vec_probe, radius) for s, m in members.items()},

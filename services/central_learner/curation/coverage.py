@@ -103,6 +103,14 @@ def nn_radius(corpus: NDArray[np.floating], probe: NDArray[np.floating]) -> floa
     return float(np.median(dist[:, 0]))
 
 
+def tsne_map(x: NDArray[np.floating]) -> NDArray[np.float64]:
+    """(N, 2) t-SNE map of `x`, seeded; the perplexity shrinks for small sets (it must stay below N)."""
+    from sklearn.manifold import TSNE
+
+    perplexity = max(2.0, min(30.0, (len(x) - 1) / 3))
+    return TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=0).fit_transform(x)
+
+
 @dataclass(frozen=True)
 class Gap:
     """A factor value the corpus lacks: absent, too few episodes, or only in sparse regions."""
