@@ -56,7 +56,7 @@ def test_coverage_grows_with_the_corpus_and_is_full_at_the_largest_distance(
     assert 0.0 <= covered(part, probe, radius) <= covered(corpus, probe, radius) <= 1.0
     assert covered(corpus[:0], probe, radius) == 0.0
     reach = float(np.max(np.min(np.linalg.norm(probe[:, None] - corpus[None], axis=-1), axis=1)))
-    assert covered(corpus, probe, reach + 1e-9) == 1.0
+    assert covered(corpus, probe, reach + 1e-6) == 1.0  # sklearn's distances carry ~1e-8 of rounding
     assert covered(corpus, probe, nn_radius(corpus, probe)) >= 0.5  # the median's side
 
 

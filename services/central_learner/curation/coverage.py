@@ -51,16 +51,18 @@ def vocabulary() -> dict[str, tuple[str, ...]]:
 
 
 def factor_values(embodiment: str, task: str, variation: Mapping[str, Any]) -> dict[str, str]:
-    """The factors of one episode from its `Variation.as_dict()` (the manipulated object is the first)."""
-    objects = list(variation.get("objects", {}).values())
-    placements = list(variation.get("placements", {}).values())
+    """The factors of one episode from its `Variation.as_dict()`: the object ones are the manipulated
+    object's (the task's first movable object; recordings may store the objects in another order)."""
+    movable = TASKS[task].factory().objects[0] if task in TASKS else None
+    objects, placements = variation.get("objects", {}), variation.get("placements", {})
     look = variation.get("look", {})
     out = {"task": task, "embodiment": embodiment}
-    if placements:
-        x, y = placements[0][:2]
+    if movable in placements:
+        x, y = placements[movable][:2]
         out["region"] = "seen" if SEEN_REGION.contains(x, y) else "near" if _NEAR.contains(x, y) else "beyond"
-    if objects:
-        out |= {"colour": objects[0]["colour"], "shape": objects[0]["shape"], "size": objects[0]["size"]}
+    if movable in objects:
+        obj = objects[movable]
+        out |= {"colour": obj["colour"], "shape": obj["shape"], "size": obj["size"]}
     if look:
         level = max(look["light_diffuse"])
         lo, hi = _SEEN_LIGHT
