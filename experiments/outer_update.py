@@ -8,11 +8,12 @@ each `--variant` draws a training set from those episodes and the post-training 
 central learner's own `AggregatedDataset` (autonomous finishes of successes, post-takeover intervention
 segments), runs `services.central_learner.update.run_update` on the base, and is evaluated without an
 operator on the target suite (`--task` on `--split`) and on every guard task on the post-training split
-`seen`, `--seeds` seeds each (the same seeds for every policy: paired). `shared.evaluation.gate.judge`
-decides as the outer loop's tasks gate would.
+`seen`, `--seeds` seeds each (the same seeds for every policy: paired), playing `--chunk-steps` of each
+chunk (the base's best: a `configs/fit.yaml` base succeeds on 12.5% of seen PnP-Easy trials at 4 and 55%
+at 8). `shared.evaluation.gate.judge` decides as the outer loop's tasks gate would.
 
     .venv/bin/python experiments/outer_update.py --checkpoint DIR --post-training DIR [--episodes 150] \\
-        [--variant 'NAME:steps=2000,lr=3e-4,samples=5000,ratios=0/1/1,anchor=1,merge=0.5' ...]
+        [--chunk-steps 8] [--variant 'NAME:steps=2000,lr=3e-4,samples=5000,ratios=0/1/1,anchor=1,merge=0.5' ...]
 
 A variant sets `FinetuneConfig` fields and `ratios` (post_training/rollouts/interventions). Writes
 ``outer_update.{json,md,png}`` under `--out` (default runs/outer_update); the collection and every
@@ -136,6 +137,7 @@ def main() -> None:
     p.add_argument("--envs", type=int, default=2)
     p.add_argument("--train-max-steps", type=int, default=200, help="step limit of the collected episodes")
     p.add_argument("--seeds", type=int, default=30, help="evaluation seeds per suite")
+    p.add_argument("--chunk-steps", type=int, default=8, help="steps of each chunk the evaluations play")
     p.add_argument("--variant", action="append", help=f"NAME:key=value,... (default: {DEFAULT_VARIANTS})")
     p.add_argument("--threads", type=int, default=2, help="torch threads of the updates and evaluations")
     p.add_argument("--seed", type=int, default=0)
@@ -146,9 +148,10 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     central = collect(args, out)
-    evaluate = HarnessEvaluate(suites=((args.task, args.split), *((g, "seen") for g in args.guards)), chunk_steps=4)
+    suites = ((args.task, args.split), *((g, "seen") for g in args.guards))
+    evaluate = HarnessEvaluate(suites=suites, chunk_steps=args.chunk_steps)
     seeds = [SEED0 + i for i in range(args.seeds)]
-    cache = out / "scores.json"
+    cache = out / f"scores_chunk{args.chunk_steps}.json"  # scores depend on the chunk played
     scores: dict[str, dict[str, float]] = json.loads(cache.read_text()) if cache.is_file() else {}
     policies = {"base": args.checkpoint.resolve()}
     for variant in args.variant or DEFAULT_VARIANTS:
@@ -177,9 +180,11 @@ def report(
         "# The outer loop's update, offline", "",
         f"Ran {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {machine()}, {minutes:.0f} minutes.",
         f"Base `{args.checkpoint}`; {args.episodes} operator-assisted `{args.split}` {args.task} episodes; "
-        f"{args.seeds} paired seeds per suite (from {SEED0}); target `{target}`.", "",
-        "    .venv/bin/python experiments/outer_update.py --checkpoint " + str(args.checkpoint)
-        + " --post-training " + str(args.post_training) + "".join(f" --variant '{v}'" for v in variants), "",
+        f"{args.seeds} paired seeds per suite (from {SEED0}), {args.chunk_steps} steps of each chunk played; "
+        f"target `{target}`.", "",
+        f"    .venv/bin/python experiments/outer_update.py --checkpoint {args.checkpoint} --post-training "
+        f"{args.post_training} --episodes {args.episodes} --seeds {args.seeds} --chunk-steps {args.chunk_steps}"
+        + "".join(f" --variant '{v}'" for v in variants), "",
         "| policy | " + " | ".join(suites) + " | tasks gate |", "|---" * (len(suites) + 2) + "|",
     ]  # fmt: skip
     for r in rows:
