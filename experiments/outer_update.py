@@ -9,8 +9,9 @@ central learner's own `AggregatedDataset` (autonomous finishes of successes, pos
 segments), runs `services.central_learner.update.run_update` on the base, and is evaluated without an
 operator on the target suite (`--task` on `--split`) and on every guard task on the post-training split
 `seen`, `--seeds` seeds each (the same seeds for every policy: paired), playing `--chunk-steps` of each
-chunk (the base's best: a `configs/fit.yaml` base succeeds on 12.5% of seen PnP-Easy trials at 4 and 55%
-at 8). `shared.evaluation.gate.judge` decides as the outer loop's tasks gate would.
+chunk: pick the base's best (`services.central_learner.evaluate --chunk-steps`), since a base that plays a
+chunk length badly starts at the floor, where forgetting cannot show. `shared.evaluation.gate.judge`
+decides as the outer loop's tasks gate would.
 
     .venv/bin/python experiments/outer_update.py --checkpoint DIR --post-training DIR [--episodes 150] \\
         [--chunk-steps 8] [--variant 'NAME:steps=2000,lr=3e-4,samples=5000,ratios=0/1/1,anchor=1,merge=0.5' ...]
